@@ -157,7 +157,9 @@ def analyse_regressor(B: np.ndarray, y: np.ndarray, u: np.ndarray, labels, block
     scale = np.linalg.norm(B, axis=0)
     scale = np.where(scale > 0, scale, 1.0)
     Bs = B / scale
-    _, s, Vt = np.linalg.svd(Bs, full_matrices=True)
+    # only V is used: the full U (n x n, 288 MB and 0.4 s for a 30 s record) only when there are
+    # fewer equations than unknowns, where the complete V holds the null directions
+    _, s, Vt = np.linalg.svd(Bs, full_matrices=n < nu)
     s = np.r_[s, np.zeros(nu - s.size)]          # fewer equations than unknowns: null directions
     us = scale * u
     resid = B @ u - y

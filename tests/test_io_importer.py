@@ -221,7 +221,7 @@ def _edit(path, old, new, count=1):
     ("csv_no_unit", r"column collective_angle has no unit"),
     ("xsens_truncated", r"upper_arm.txt' line 20 has"),
     ("long_gap", r"cockpit.csv' line 1\d\d: .* s of data are missing"),
-    ("unknown_field", r"unknown field sensors.forearm.mass"),
+    ("unknown_field", r"unknown field 'sensors.forearm.mass' \(known: file, segment"),
     ("no_overlap", r"do not overlap in time"),
 ])
 def test_bad_files_give_one_line_naming_file_and_line(table5_files, tmp_path, case, match):
@@ -296,7 +296,7 @@ def test_read_cockpit_csv_converts_units(tmp_path):
 def test_metadata_errors_name_the_field(table5_files, tmp_path):
     meta = _copy_case(table5_files, tmp_path)
     _edit(meta, 'heading_deg = 30.0', 'heading_deg = "north"')
-    with pytest.raises(MetadataError, match=r"field frame.heading_deg must be a finite number"):
+    with pytest.raises(MetadataError, match=r'field frame.heading_deg must be "estimate" or a finite number'):
         import_experiment(meta)
     meta.write_text(meta.read_text().replace('heading_deg = "north"', 'heading_deg = "estimate"'))
     with pytest.raises(MetadataError, match=r"needs a static interval"):

@@ -59,7 +59,7 @@ seed = 7
 
 
 @pytest.mark.parametrize("text, match", [
-    ("base = 'table6'\nlaw = 'lvi-bias'\nsedes = 3\n", "unknown key 'sedes'"),
+    ("base = 'table6'\nlaw = 'lvi-bias'\nsedes = 3\n", "unknown field 'sedes' \\(known: name, description, base"),
     ("base = 'table66'\nlaw = 'lvi-bias'\n", "base 'table66' is neither a preset"),
     ("base = 'table6'\nlaw = 'lvx'\n", "law must be one of"),
     ("base = 'table6'\nlaw = 'lvi'\n[grid]\n'subject.heigth' = [1.7]\n", "unknown field 'subject.heigth'"),

@@ -61,6 +61,7 @@ from ..model.sensors import (
 from ..simulation.experiment import Experiment
 from ..toml_text import toml_tables, toml_value
 from .files import read_text
+from .schema import BOOLEAN, NUMBER, STRING, Field, Kind, Mismatch, literal_or, one_of, read_table, vector
 from .xsens import read_xsens
 
 __all__ = ["MetadataError", "MeasuredDataError", "ImportReport", "read_cockpit_csv",
@@ -99,85 +100,60 @@ class MeasuredDataError(PilotdynError):
 
 # ------------------------------------------------------------------------ metadata
 
-_TOP = {"name": str, "description": str, "sample_rate": float, "max_gap": float,
-        "gravity": float}
-_TOP_TABLES = {"subject", "arm", "cockpit", "frame", "sensors", "seat", "collective",
-               "alignment", "positions"}
-_SENSOR = {"file": str, "segment": str, "offset": "vec3", "rotation_deg": "vec3",
-           "time_offset": float, "update_rate_hz": float, "gyro_unit": str}
-_SEAT = {"file": str, "time_offset": float, "axes": "axes", "remove_gravity": bool}
-_COLL = {"file": str, "time_offset": float, "sign": float, "zero": "zero"}
-_FRAME = {"global": str, "heading_deg": "heading"}
-_ALIGN = {"static": "static", "mounting": str, "clock_offset": "clock", "gyro_bias": str,
-          "min_duration": float,
-          "gyro_threshold": float, "acc_threshold": float}
-_POS = {"highpass_hz": float}
+def _axes(value):
+    """``seat.axes``: the world axis of each of the seat accelerometer's x, y, z columns."""
+    ok = (isinstance(value, list) and len(value) == 3
+          and all(isinstance(v, str) and re.fullmatch(r"[+-]?[xyz]", v) for v in value))
+    if not ok or len({v[-1] for v in value}) != 3:
+        raise Mismatch
+    return value
 
 
-def _typed(where: str, value, kind, source):
-    def bad(expected):
-        return MetadataError(f"{source}: field {where} must be {expected}, got {value!r}.")
+_INTERVAL = vector(2)
 
-    if kind is str:
-        if not isinstance(value, str):
-            raise bad("a string")
+
+def _static(value):
+    """``alignment.static``: "auto", "none" or an interval [t0, t1] (s) with t1 > t0."""
+    if value in ("auto", "none"):
         return value
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise bad("true or false")
-        return value
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise bad("a finite number")
-        return float(value)
-    if kind == "vec3":
-        if not isinstance(value, list) or len(value) != 3:
-            raise bad("a list of 3 numbers")
-        return [_typed(f"{where}[{i}]", v, float, source) for i, v in enumerate(value)]
-    if kind == "axes":
-        ok = (isinstance(value, list) and len(value) == 3
-              and all(isinstance(v, str) and re.fullmatch(r"[+-]?[xyz]", v) for v in value))
-        if not ok or len({v[-1] for v in value}) != 3:
-            raise bad('3 distinct signed world axes such as ["x", "y", "z"] or ["-y", "x", "z"]')
-        return value
-    if kind == "zero":
-        if value in ("static", "auto"):
-            return value
-        return _typed(where, value, float, source)
-    if kind == "clock":
-        if value in ("estimate", "none"):
-            return value
-        return _typed(where, value, float, source)
-    if kind == "heading":
-        if value == "estimate":
-            return value
-        return _typed(where, value, float, source)
-    if kind == "static":
-        if value in ("auto", "none"):
-            return value
-        if (isinstance(value, list) and len(value) == 2):
-            lo, hi = (_typed(f"{where}[{i}]", v, float, source) for i, v in enumerate(value))
-            if hi <= lo:
-                raise bad("an interval [t0, t1] with t1 > t0")
-            return [lo, hi]
-        raise bad('"auto", "none" or an interval [t0, t1] in s')
-    raise AssertionError(kind)  # pragma: no cover
+    if not isinstance(value, list) or len(value) != 2:
+        raise Mismatch
+    lo, hi = _INTERVAL(value)
+    if hi <= lo:
+        raise Mismatch("an interval [t0, t1] with t1 > t0")
+    return [lo, hi]
 
 
-def _table(doc: dict, key: str, schema: dict, source: str, required=(), prefix: str = "") -> dict:
-    node = doc.get(key, {})
-    key = prefix + key
-    if not isinstance(node, dict):
-        raise MetadataError(f"{source}: field {key} must be a table.")
-    out = {}
-    for k, v in node.items():
-        if k not in schema:
-            raise MetadataError(f"{source}: unknown field {key}.{k} (known: {', '.join(schema)}).")
-        out[k] = _typed(f"{key}.{k}", v, schema[k], source)
-    for k in required:
-        if k not in out:
-            raise MetadataError(f"{source}: field {key}.{k} is missing.")
-    return out
+_FIELDS = {
+    "": {"name": Field(STRING), "description": Field(STRING, ""),
+         "sample_rate": Field(NUMBER, positive=True, unit="Hz"),
+         "max_gap": Field(NUMBER, 0.05, positive=True, unit="s"),
+         "gravity": Field(NUMBER, STANDARD_GRAVITY, minimum=0.0, unit="m/s^2")},
+    "frame": {"global": Field(one_of(*GLOBAL_FRAMES, ignore_case=True)),
+              "heading_deg": Field(literal_or(NUMBER, "estimate", unit="deg"), "estimate")},
+    "sensors": {},
+    "sensors.*": {"file": Field(STRING, required=True), "segment": Field(one_of(*SEGMENTS), required=True),
+                  "offset": Field(vector(3), required=True), "rotation_deg": Field(vector(3), [0.0, 0.0, 0.0]),
+                  "time_offset": Field(NUMBER, 0.0), "update_rate_hz": Field(NUMBER, positive=True, unit="Hz"),
+                  "gyro_unit": Field(one_of("rad/s", "deg/s"))},
+    "seat": {"file": Field(STRING, required=True), "time_offset": Field(NUMBER, 0.0),
+             "axes": Field(Kind('3 distinct signed world axes such as ["x", "y", "z"] or ["-y", "x", "z"]', _axes),
+                           ["x", "y", "z"]),
+             "remove_gravity": Field(BOOLEAN, False)},
+    "collective": {"file": Field(STRING, required=True), "time_offset": Field(NUMBER, 0.0),
+                   "sign": Field(one_of(1.0, -1.0, of=NUMBER), 1.0),
+                   "zero": Field(literal_or(NUMBER, "static", "auto", unit="rad"), "auto")},
+    "alignment": {"static": Field(Kind('"auto", "none" or an interval [t0, t1] in s', _static), "auto"),
+                  "mounting": Field(one_of("static", "kinematic", "metadata"), "static"),
+                  "clock_offset": Field(literal_or(NUMBER, "estimate", "none", unit="s"), "none"),
+                  "gyro_bias": Field(one_of("static", "none"), "static"),
+                  "min_duration": Field(NUMBER, 0.5, positive=True, unit="s"),
+                  "gyro_threshold": Field(NUMBER, 0.05, positive=True, unit="rad/s"),
+                  "acc_threshold": Field(NUMBER, 0.2, positive=True, unit="m/s^2")},
+    "positions": {"highpass_hz": Field(NUMBER, 0.2, positive=True, unit="Hz")},
+}
+_TABLES = {"": ("subject", "arm", "cockpit", "frame", "sensors", "seat", "collective", "alignment", "positions"),
+           "sensors": IMUS}
 
 
 @dataclass(frozen=True)
@@ -203,85 +179,34 @@ def _resolve(meta_path: Path, name: str) -> Path:
 
 
 def _read_metadata(path: Path) -> _Metadata:
+    """The metadata TOML checked against its schema (``docs/import.md``), files resolved."""
     source = f"metadata '{path}'"
     text = read_text(path, source, MetadataError)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise MetadataError(f"{source} is not valid TOML ({exc}).") from None
-    for k, v in doc.items():
-        if k in _TOP:
-            continue
-        if k not in _TOP_TABLES:
-            raise MetadataError(f"{source}: unknown field {k!r}.")
-    top = {k: _typed(k, doc[k], t, source) for k, t in _TOP.items() if k in doc}
-    for k in ("sample_rate", "max_gap"):
-        if k in top and top[k] <= 0:
-            raise MetadataError(f"{source}: field {k} must be positive, got {top[k]}.")
-    if top.get("gravity", STANDARD_GRAVITY) < 0:
-        raise MetadataError(f"{source}: field gravity is a magnitude and must be >= 0.")
-    frame = _table(doc, "frame", _FRAME, source)
-    if "global" in frame and frame["global"].upper() not in GLOBAL_FRAMES:
-        raise MetadataError(f"{source}: field frame.global must be one of "
-                            f"{', '.join(GLOBAL_FRAMES)}, got {frame['global']!r}.")
-    sensors_node = doc.get("sensors")
-    if not isinstance(sensors_node, dict):
+
+    def read(table: str, fields: str | None = None) -> dict:
+        return read_table(doc, table, _FIELDS[fields or table], MetadataError, source=source,
+                          tables=_TABLES.get(table, ()))
+
+    top, frame = read(""), read("frame")
+    if not isinstance(doc.get("sensors"), dict):
         raise MetadataError(f"{source}: table [sensors.upper_arm] and [sensors.forearm] are missing.")
-    extra = set(sensors_node) - set(IMUS)
-    if extra:
-        raise MetadataError(f"{source}: unknown sensor sensors.{sorted(extra)[0]} "
-                            f"(sensors are upper_arm, forearm).")
+    read("sensors")
     sensors = {}
     for name in IMUS:
-        if name not in sensors_node:
+        if name not in doc["sensors"]:
             raise MetadataError(f"{source}: table [sensors.{name}] is missing.")
-        s = _table(sensors_node, name, _SENSOR, source, required=("file", "segment", "offset"),
-                   prefix="sensors.")
-        if s["segment"] not in SEGMENTS:
-            raise MetadataError(f"{source}: field sensors.{name}.segment must be one of "
-                                f"{', '.join(SEGMENTS)}, got {s['segment']!r}.")
-        s.setdefault("rotation_deg", [0.0, 0.0, 0.0])
-        s.setdefault("time_offset", 0.0)
-        s["path"] = _resolve(path, s["file"])
-        sensors[name] = s
-    seat = _table(doc, "seat", _SEAT, source, required=("file",))
-    seat.setdefault("time_offset", 0.0)
-    seat.setdefault("axes", ["x", "y", "z"])
-    seat.setdefault("remove_gravity", False)
-    seat["path"] = _resolve(path, seat["file"])
-    coll = _table(doc, "collective", _COLL, source, required=("file",))
-    coll.setdefault("time_offset", 0.0)
-    coll.setdefault("sign", 1.0)
-    coll.setdefault("zero", "auto")
-    if coll["sign"] not in (1.0, -1.0):
-        raise MetadataError(f"{source}: field collective.sign must be 1 or -1, got {coll['sign']}.")
-    coll["path"] = _resolve(path, coll["file"])
-    align = _table(doc, "alignment", _ALIGN, source)
-    align.setdefault("static", "auto")
-    align.setdefault("mounting", "static")
-    align.setdefault("min_duration", 0.5)
-    align.setdefault("gyro_threshold", 0.05)
-    align.setdefault("acc_threshold", 0.2)
-    align.setdefault("clock_offset", "none")
-    align.setdefault("gyro_bias", "static")
-    if align["mounting"] not in ("static", "metadata", "kinematic"):
-        raise MetadataError(f"{source}: field alignment.mounting must be 'static', 'kinematic' or "
-                            f"'metadata', got {align['mounting']!r}.")
-    if align["gyro_bias"] not in ("static", "none"):
-        raise MetadataError(f"{source}: field alignment.gyro_bias must be 'static' or 'none', "
-                            f"got {align['gyro_bias']!r}.")
-    pos = _table(doc, "positions", _POS, source)
-    hp = pos.get("highpass_hz", 0.2)
-    if hp <= 0:
-        raise MetadataError(f"{source}: field positions.highpass_hz must be positive, got {hp}.")
-    for key in ("subject", "arm", "cockpit"):
-        if key in doc and not isinstance(doc[key], dict):
-            raise MetadataError(f"{source}: field {key} must be a table.")
-    return _Metadata(path=path, doc=doc, name=top.get("name", path.stem),
-                     description=top.get("description", ""), sample_rate=top.get("sample_rate"),
-                     max_gap=top.get("max_gap", 0.05), gravity=top.get("gravity", STANDARD_GRAVITY),
-                     frame=frame, sensors=sensors, seat=seat, collective=coll, alignment=align,
-                     highpass_hz=hp)
+        sensors[name] = read(f"sensors.{name}", "sensors.*")
+    seat, coll, align, pos = read("seat"), read("collective"), read("alignment"), read("positions")
+    for table in (*sensors.values(), seat, coll):
+        table["path"] = _resolve(path, table["file"])
+    return _Metadata(path=path, doc=doc, name=path.stem if top["name"] is None else top["name"],
+                     description=top["description"], sample_rate=top["sample_rate"], max_gap=top["max_gap"],
+                     gravity=top["gravity"], frame=frame, sensors=sensors, seat=seat, collective=coll,
+                     alignment=align, highpass_hz=pos["highpass_hz"])
 
 
 # ------------------------------------------------------------------------ CSV
@@ -680,7 +605,7 @@ def _body_model(meta: _Metadata):
 
 def _load_xsens(name: str, s: dict) -> tuple[_Device, object]:
     path = s["path"]
-    kw = {k: s[k] for k in ("update_rate_hz", "gyro_unit") if k in s}
+    kw = {k: s[k] for k in ("update_rate_hz", "gyro_unit") if s[k] is not None}
     rec = read_xsens(path, **kw)
     where = f"Xsens file '{path}'"
     if rec.time is None:

@@ -29,38 +29,72 @@ from ..simulation.excitation import SeatExcitation
 from ..simulation.measurement import NOISE_CHANNEL_SETS, MeasurementNoise
 from ..simulation.vibration import VibrationTest
 from ..toml_text import toml_tables, toml_value
+from .schema import (ANY, BOOLEAN, INTEGER, NUMBER, STRING, Field, Kind, Mismatch, check_value, one_of,
+                     read_table, vector)
 
 __all__ = ["Scenario", "load_scenario", "parse_scenario", "load_body_model", "parse_body_model",
            "scenario_gravity", "load_preset", "preset_names",
            "override_scenario"]
 
-_NUMBER = "number"
-_INT = "integer"
-_BOOL = "boolean"
-_STR = "string"
-_VEC3 = "3 numbers"
-_PAIR = "2 numbers"
+
+def _noise_level(value):
+    if isinstance(value, str) and value in ("none", "low", "high"):
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise Mismatch
+    return value
 
 
-# section -> {key: (type, default)}; a default of None means optional without default
+def _inertia(value):
+    """``inertia``: the principal moments (3 numbers) or the full matrix (3 rows of 3), kg m^2."""
+    if isinstance(value, list) and len(value) == 3 and all(isinstance(v, list) for v in value):
+        return _MATRIX3(value)
+    return _VEC3(value)
+
+
+_VEC3 = vector(3)
+_MATRIX3 = vector(3, of=_VEC3)
+_POSITIVE = Field(NUMBER, positive=True)
+
+# table -> {key: Field}; docs/scenario.md
 _SCHEMA = {
-    "": {"name": (_STR, "scenario"), "description": (_STR, ""), "duration": (_NUMBER, 30.0),
-         "sample_rate": (_NUMBER, 200.0), "substeps": (_INT, None), "gravity": (_BOOL, False)},
-    "subject": {"sex": (_STR, "male"), "height": (_NUMBER, 1.75), "mass": (_NUMBER, 75.0)},
-    "arm": {"grip_offset": (_NUMBER, None), "grip_angle_deg": (_NUMBER, GRIP_ANGLE_DEG)},
-    "cockpit": {"shoulder": (_VEC3, None), "elbow_hint": (_VEC3, None)},
-    "cockpit.collective": {"hinge": (_VEC3, None), "length": (_NUMBER, None),
-                           "elevation_deg": (_NUMBER, None), "bar_mass": (_NUMBER, None),
-                           "handle_mass": (_NUMBER, None), "handle_length": (_NUMBER, None),
-                           "handle_radius": (_NUMBER, None)},
-    "excitation": {"axes": (_STR, "z"), "rms_acceleration": (_NUMBER, 1.0), "band": (_PAIR, None),
-                   "order": (_INT, 6), "ramp": (_NUMBER, 1.0), "seed": (_INT, 0)},
-    "noise": {"level": (None, "none"), "seed": (_INT, 0), "cutoff": (_NUMBER, 5.0), "channels": (_STR, "all")},
+    "": {"name": Field(STRING, "scenario"), "description": Field(STRING, ""),
+         "duration": Field(NUMBER, 30.0, positive=True, unit="s"),
+         "sample_rate": Field(NUMBER, 200.0, positive=True, unit="Hz"),
+         "substeps": Field(INTEGER, minimum=1), "gravity": Field(BOOLEAN, False)},
+    "subject": {"sex": Field(STRING, "male"), "height": Field(NUMBER, 1.75, positive=True, unit="m"),
+                "mass": Field(NUMBER, 75.0, positive=True, unit="kg")},
+    "subject.segments.*": {"length": _POSITIVE, "mass": _POSITIVE, "com": Field(_VEC3),
+                           "inertia": Field(Kind("3 numbers or 3 rows of 3 numbers", _inertia))},
+    "arm": {"grip_offset": _POSITIVE,
+            "grip_angle_deg": Field(NUMBER, GRIP_ANGLE_DEG, minimum=10.0, maximum=90.0, unit="deg")},
+    "cockpit": {"shoulder": Field(_VEC3), "elbow_hint": Field(_VEC3)},
+    "cockpit.collective": {"hinge": Field(_VEC3), "length": _POSITIVE, "elevation_deg": Field(NUMBER),
+                           "bar_mass": _POSITIVE, "handle_mass": _POSITIVE, "handle_length": _POSITIVE,
+                           "handle_radius": _POSITIVE},
+    "excitation": {"axes": Field(STRING, "z"), "rms_acceleration": Field(NUMBER, 1.0),
+                   "band": Field(vector(2)), "order": Field(INTEGER, 6), "ramp": Field(NUMBER, 1.0),
+                   "seed": Field(INTEGER, 0)},
+    "noise": {"level": Field(Kind("none, low, high or a non-negative number", _noise_level), "none"),
+              "seed": Field(INTEGER, 0, minimum=0), "cutoff": Field(NUMBER, 5.0, positive=True, unit="Hz"),
+              "channels": Field(one_of(*NOISE_CHANNEL_SETS), "all")},
+    "law": {"kind": Field(one_of(*LAW_KINDS), required=True), "cocontraction": Field(ANY)},
+    "sensors.*": {"segment": Field(one_of(*SEGMENTS)), "offset": Field(_VEC3), "rotation_deg": Field(_VEC3)},
 }
 _SUBTABLES = {"": {"subject", "arm", "cockpit", "excitation", "noise", "law", "sensors", "model_error"},
               "subject": {"segments"}, "cockpit": {"collective"}}
-_SEGMENT_KEYS = {"length": _NUMBER, "mass": _NUMBER, "com": _VEC3, "inertia": None}
-_SENSOR_KEYS = {"segment": _STR, "offset": _VEC3, "rotation_deg": _VEC3}
+
+
+def _read(doc: dict, path: str, schema: str | None = None, tables=None) -> dict:
+    """Values of one table (``schema``: its entry in ``_SCHEMA``, default ``path``), typed and
+    with defaults; unknown keys are errors."""
+    return read_table(doc, path, _SCHEMA[schema or path], ScenarioError,
+                      tables=_SUBTABLES.get(path, ()) if tables is None else tables)
+
+
+def _given(values: dict) -> dict:
+    """The keys a table sets (those whose value is not None)."""
+    return {k: v for k, v in values.items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -140,67 +174,6 @@ class Scenario:
     noise_channels = property(lambda self: self.test.noise.channels)
 
 
-def _check_type(where: str, value, kind):
-    if kind is None:
-        return value
-    if kind == _NUMBER:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{where} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ScenarioError(f"{where} must be finite, got {value!r}")
-        return float(value)
-    if kind == _INT:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{where} must be an integer, got {value!r}")
-        return value
-    if kind == _BOOL:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{where} must be true or false, got {value!r}")
-        return value
-    if kind == _STR:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{where} must be a string, got {value!r}")
-        return value
-    if kind in (_VEC3, _PAIR):
-        n = 3 if kind == _VEC3 else 2
-        if not isinstance(value, list) or len(value) != n:
-            raise ScenarioError(f"{where} must be a list of {n} numbers, got {value!r}")
-        return [_check_type(f"{where}[{i}]", v, _NUMBER) for i, v in enumerate(value)]
-    raise AssertionError(kind)
-
-
-def _section(doc: dict, path: str) -> dict:
-    node = doc
-    for part in path.split(".") if path else []:
-        node = node.get(part, {})
-        if not isinstance(node, dict):
-            raise ScenarioError(f"{path} must be a table")
-    return node
-
-
-def _read(doc: dict, path: str) -> dict:
-    """Values of one schema section, typed and with defaults; unknown keys are errors."""
-    node = _section(doc, path)
-    schema = _SCHEMA[path]
-    subsections = _SUBTABLES.get(path, set())
-    out = {}
-    for key, value in node.items():
-        where = f"{path}.{key}" if path else key
-        if key in schema:
-            out[key] = _check_type(where, value, schema[key][0])
-        elif key not in subsections:
-            raise ScenarioError(f"unknown field {where!r}")
-    for key, (_, default) in schema.items():
-        out.setdefault(key, default)
-    return out
-
-
-def _positive(where: str, value: float) -> float:
-    if value is not None and value <= 0.0:
-        raise ScenarioError(f"{where} must be positive, got {value}")
-    return value
-
-
 SUBJECT_TABLES = ("subject", "arm", "cockpit")
 
 
@@ -272,60 +245,26 @@ def _build(doc: dict, text: str, source: str) -> Scenario:
 def _body_model(doc: dict) -> BodyModel:
     """The ``[subject]``, ``[arm]``, ``[cockpit]`` and ``[sensors]`` tables."""
     subject = _read(doc, "subject")
-    _positive("subject.mass", subject["mass"])
-    _positive("subject.height", subject["height"])
-    segments_doc = _section(doc, "subject.segments")
-    overrides = {}
-    for seg, values in segments_doc.items():
-        if not isinstance(values, dict):
-            raise ScenarioError(f"subject.segments.{seg} must be a table")
-        ov = {}
-        for key, value in values.items():
-            where = f"subject.segments.{seg}.{key}"
-            if key not in _SEGMENT_KEYS:
-                raise ScenarioError(f"unknown field {where!r}")
-            if key == "inertia":
-                if isinstance(value, list) and len(value) == 3 and all(isinstance(v, list) for v in value):
-                    value = [_check_type(f"{where}[{i}]", row, _VEC3) for i, row in enumerate(value)]
-                else:
-                    value = _check_type(where, value, _VEC3)
-            else:
-                value = _check_type(where, value, _SEGMENT_KEYS[key])
-            if key in ("length", "mass"):
-                _positive(where, value)
-            ov[key] = value
-        overrides[seg] = ov
+    overrides = {seg: _given(_read(doc, f"subject.segments.{seg}", "subject.segments.*", ()))
+                 for seg in doc.get("subject", {}).get("segments", {})}
     segments = arm_segments(subject["sex"], subject["height"], subject["mass"], overrides)
     arm = _read(doc, "arm")
-    grip_offset = _positive("arm.grip_offset", arm["grip_offset"])
-    if not math.isfinite(arm["grip_angle_deg"]) or not 10.0 <= arm["grip_angle_deg"] <= 90.0:
-        raise ScenarioError(f"arm.grip_angle_deg must be within 10 and 90 deg, got {arm['grip_angle_deg']!r}")
-    grip_angle = math.radians(arm["grip_angle_deg"])
     ck = _read(doc, "cockpit")
     cc = _read(doc, "cockpit.collective")
-    coll_kwargs = {k: v for k, v in cc.items() if v is not None and k != "elevation_deg"}
+    coll_kwargs = {k: v for k, v in _given(cc).items() if k != "elevation_deg"}
     if cc["elevation_deg"] is not None:
         coll_kwargs["elevation"] = math.radians(cc["elevation_deg"])
-    for key in ("length", "bar_mass", "handle_mass", "handle_length", "handle_radius"):
-        if key in coll_kwargs:
-            _positive(f"cockpit.collective.{key}", coll_kwargs[key])
-    collective = Collective(**coll_kwargs)
-    cockpit = Cockpit(**{k: v for k, v in ck.items() if v is not None}, collective=collective)
-    mounts = _parse_sensors(doc, segments)
-    return BodyModel(segments=segments, cockpit=cockpit, grip_offset=grip_offset, grip_angle=grip_angle,
-                     mounts=mounts)
+    cockpit = Cockpit(**_given(ck), collective=Collective(**coll_kwargs))
+    return BodyModel(segments=segments, cockpit=cockpit, grip_offset=arm["grip_offset"],
+                     grip_angle=math.radians(arm["grip_angle_deg"]), mounts=_parse_sensors(doc, segments))
 
 
 def _vibration_test(doc: dict, top: dict) -> VibrationTest:
     """The top-level keys and the ``[excitation]``, ``[law]`` and ``[noise]`` tables."""
-    duration = _positive("duration", top["duration"])
-    sample_rate = _positive("sample_rate", top["sample_rate"])
-    if top["substeps"] is not None and top["substeps"] < 1:
-        raise ScenarioError(f"substeps must be at least 1, got {top['substeps']}")
+    duration, sample_rate = top["duration"], top["sample_rate"]
     if duration * sample_rate < 10:
         raise ScenarioError(f"duration {duration} s holds fewer than 10 samples at {sample_rate} Hz")
-    ex = _read(doc, "excitation")
-    ex_kwargs = {k: v for k, v in ex.items() if v is not None}
+    ex_kwargs = _given(_read(doc, "excitation"))
     if "band" in ex_kwargs:
         ex_kwargs["band"] = tuple(ex_kwargs["band"])
     excitation = SeatExcitation(**ex_kwargs)
@@ -337,22 +276,9 @@ def _vibration_test(doc: dict, top: dict) -> VibrationTest:
                             "that holds the initial posture in equilibrium and would replace it; "
                             "remove the m0 values (or set gravity = false)")
     noise = _read(doc, "noise")
-    level = noise["level"]
-    if isinstance(level, bool) or not isinstance(level, (str, int, float)):
-        raise ScenarioError(f"noise.level must be none, low, high or a number, got {level!r}")
-    if isinstance(level, (int, float)) and (not math.isfinite(level) or level < 0):
-        raise ScenarioError(f"noise.level must be a non-negative number, got {level!r}")
-    if isinstance(level, str) and level not in ("none", "low", "high"):
-        raise ScenarioError(f"noise.level must be none, low, high or a number, got {level!r}")
-    _positive("noise.cutoff", noise["cutoff"])
-    if noise["seed"] < 0:
-        raise ScenarioError(f"noise.seed must be an integer >= 0, got {noise['seed']}")
-    if noise["channels"] not in NOISE_CHANNEL_SETS:
-        raise ScenarioError(f"noise.channels must be one of {', '.join(NOISE_CHANNEL_SETS)}, "
-                            f"got {noise['channels']!r}")
     return VibrationTest(excitation=excitation, law=law, duration=duration, sample_rate=sample_rate,
                          substeps=top["substeps"], gravity=gravity_vector(top["gravity"]),
-                         noise=MeasurementNoise(level=level, seed=noise["seed"], cutoff=noise["cutoff"],
+                         noise=MeasurementNoise(level=noise["level"], seed=noise["seed"], cutoff=noise["cutoff"],
                                                 channels=noise["channels"]),
                          cocontraction=cocontraction)
 
@@ -379,50 +305,26 @@ def _parse_cocontraction(node) -> np.ndarray:
 
 
 def _parse_law(doc: dict):
+    """The ``[law]`` table: its ``kind``, a joint table per joint, an optional ``cocontraction``."""
     if "law" not in doc:
         raise ScenarioError("the [law] table is missing")
-    node = doc["law"]
-    if not isinstance(node, dict):
-        raise ScenarioError("law must be a table")
-    kind = node.get("kind")
-    if kind is None:
-        raise ScenarioError("law.kind is missing")
-    if kind not in LAW_KINDS:
-        raise ScenarioError(f"law.kind must be one of {', '.join(LAW_KINDS)}, got {kind!r}")
-    table = {k: v for k, v in node.items() if k not in ("kind", "cocontraction")}
-    for joint, values in table.items():
-        if not isinstance(values, dict):
-            raise ScenarioError(f"law.{joint} must be a table")
-    cocontraction = _parse_cocontraction(node["cocontraction"]) if "cocontraction" in node else None
-    return JointLaw.from_table(kind, table), cocontraction
+    node = doc["law"] if isinstance(doc["law"], dict) else {}   # not a table: _read says so
+    table = {k: v for k, v in node.items() if k not in _SCHEMA["law"]}
+    law = _read(doc, "law", tables=table)   # each joint's parameters: JointLaw.from_table
+    cocontraction = _parse_cocontraction(law["cocontraction"]) if law["cocontraction"] is not None else None
+    return JointLaw.from_table(law["kind"], table), cocontraction
 
 
 def _parse_sensors(doc: dict, segments: ArmSegments) -> tuple:
+    """The ``[sensors.upper_arm]`` and ``[sensors.forearm]`` tables, over the default mounts."""
     defaults = {m.name: m for m in default_mounts(segments.upper_arm.length, segments.forearm.length)}
-    node = doc.get("sensors", {})
-    if not isinstance(node, dict):
-        raise ScenarioError("sensors must be a table")
-    unknown = set(node) - set(defaults)
-    if unknown:
-        raise ScenarioError(f"unknown sensor {sorted(unknown)[0]!r} (sensors are upper_arm, forearm)")
+    read_table(doc, "sensors", {}, ScenarioError, tables=defaults)
     mounts = []
     for name, base in defaults.items():
-        values = node.get(name, {})
-        if not isinstance(values, dict):
-            raise ScenarioError(f"sensors.{name} must be a table")
-        kw = {"segment": base.segment, "offset": base.offset, "rotation": base.rotation}
-        for key, value in values.items():
-            where = f"sensors.{name}.{key}"
-            if key not in _SENSOR_KEYS:
-                raise ScenarioError(f"unknown field {where!r}")
-            value = _check_type(where, value, _SENSOR_KEYS[key])
-            if key == "segment" and value not in SEGMENTS:
-                raise ScenarioError(f"{where} must be one of {SEGMENTS}, got {value!r}")
-            if key == "rotation_deg":
-                kw["rotation"] = np.radians(value)
-            else:
-                kw[key] = value
-        mounts.append(ImuMount(name=name, **kw))
+        given = _given(_read(doc, f"sensors.{name}", "sensors.*", ()))
+        rotation = np.radians(given["rotation_deg"]) if "rotation_deg" in given else base.rotation
+        mounts.append(ImuMount(name=name, segment=given.get("segment", base.segment),
+                               offset=given.get("offset", base.offset), rotation=rotation))
     return tuple(mounts)
 
 
@@ -452,7 +354,8 @@ def load_scenario(path) -> Scenario:
 
 # keys a body-model file may hold besides the model's own tables: a scenario's test keys and
 # tables (not read) and SUBJECT.toml's whole-pilot [pilot] table (not read)
-_NOT_MODEL = set(_SCHEMA[""]) | {"excitation", "noise", "law", "pilot", "model_error"}
+_BODY_FILE_TOP = {key: Field(ANY) for key in _SCHEMA[""]}
+_BODY_FILE_TABLES = {"subject", "arm", "cockpit", "sensors", "excitation", "noise", "law", "pilot", "model_error"}
 
 
 def parse_body_model(text: str, source: str = "<string>", base_dir=None) -> BodyModel:
@@ -489,9 +392,7 @@ def parse_body_model(text: str, source: str = "<string>", base_dir=None) -> Body
             raise ScenarioError(f"not valid TOML: {exc}") from None
         if "subject_file" in doc:
             doc, _ = _with_subject_file(doc, text, base_dir)
-        unknown = sorted(set(doc) - _NOT_MODEL - {"subject", "arm", "cockpit", "sensors"})
-        if unknown:
-            raise ScenarioError(f"unknown field {unknown[0]!r}")
+        read_table(doc, "", _BODY_FILE_TOP, ScenarioError, tables=_BODY_FILE_TABLES)
         return _body_model(doc)
     except PilotdynError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
@@ -546,7 +447,8 @@ def scenario_gravity(text: str, source: str = "<string>") -> np.ndarray:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     try:
-        return gravity_vector(_check_type("gravity", doc.get("gravity", False), _BOOL))
+        return gravity_vector(check_value("gravity", doc.get("gravity", False), _SCHEMA[""]["gravity"],
+                                          ScenarioError))
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
 

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PilotdynError, Terminated
+from ..io.schema import INTEGER, NUMBER, STRING, Field, Kind, Mismatch, check_value, one_of, read_table, vector
 
 __all__ = ["Study", "StudyError", "load_study", "parse_study", "study_cases", "run_case", "run_study",
            "read_results", "MOTIONS", "DRAW_KINDS", "StudyRun"]
@@ -40,8 +41,7 @@ __all__ = ["Study", "StudyError", "load_study", "parse_study", "study_cases", "r
 MOTIONS = {"direct": "ID", "kinematic": "ID+KIN", "kinematic+rates": "ID+KIN+RI", "truth": "truth"}
 #: Distributions of the ``[draws]`` table.
 DRAW_KINDS = ("choice", "uniform", "normal", "percentile")
-_TOP_KEYS = {"name", "description", "base", "law", "seeds", "motion", "preload", "weights",
-             "rate_crossover_hz", "set", "grid", "draws"}
+_TABLES = ("set", "grid", "draws")
 _RESERVED_DRAW_KEYS = {"count", "seed"}
 _PART_DIR_SUFFIX = ".parts"
 
@@ -115,17 +115,44 @@ def _flatten(table: dict, prefix: str = "", stop=None) -> dict:
     return out
 
 
-def _options(doc: dict, key: str, allowed, default: str, where: str) -> tuple:
-    value = doc.get(key, default)
-    values = value if isinstance(value, list) else [value]
-    if not values:
-        raise StudyError(f"{where}: {key} must name at least one of {', '.join(allowed)}")
-    for v in values:
-        if v not in allowed:
-            raise StudyError(f"{where}: {key} must be one of {', '.join(allowed)} (or a list of them), got {v!r}")
-    if len(set(values)) != len(values):
-        raise StudyError(f"{where}: {key} lists a value twice")
-    return tuple(values)
+def _options(*allowed) -> Kind:
+    """One of ``allowed`` or a non-empty list of distinct ones, as a tuple."""
+    one = one_of(*allowed)
+
+    def convert(value):
+        values = value if isinstance(value, list) else [value]
+        if not values or len(set(map(repr, values))) != len(values):
+            raise Mismatch
+        try:
+            return tuple(one(v) for v in values)
+        except Mismatch:
+            raise Mismatch from None
+
+    return Kind(f"{one.expected} or a non-empty list of distinct ones", convert)
+
+
+def _seeds(value) -> list:
+    """``seeds``: a count (the seeds 0, 1, ...) or a list of distinct non-negative integers."""
+    if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+        return list(range(value))
+    if (not isinstance(value, list) or not value or len(set(map(repr, value))) != len(value)
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in value)):
+        raise Mismatch
+    return value
+
+
+def _fields() -> dict:
+    """The study file's top-level keys (``docs/study.md``)."""
+    from ..model.laws import LAW_KINDS
+
+    return {"name": Field(STRING), "description": Field(STRING),
+            "base": Field(Kind("a preset name or a scenario file", STRING.convert), required=True),
+            "law": Field(one_of(*LAW_KINDS), required=True),
+            "seeds": Field(Kind("a count of at least 1 or a list of distinct non-negative integers", _seeds), [0]),
+            "motion": Field(_options(*MOTIONS), ("kinematic",)),
+            "preload": Field(_options("equilibrium", "free"), ("equilibrium",)),
+            "weights": Field(_options("inverse-variance", "equal"), ("inverse-variance",)),
+            "rate_crossover_hz": Field(NUMBER, 0.05, positive=True, below=100.0, unit="Hz")}
 
 
 def _check_draw(where: str, key: str, spec) -> dict:
@@ -143,10 +170,7 @@ def _check_draw(where: str, key: str, spec) -> dict:
         if not isinstance(arg, list) or not arg:
             raise StudyError(f"{where}: draws.{key}.choice must be a non-empty list")
         return {"kind": kind, "values": list(arg)}
-    if (not isinstance(arg, list) or len(arg) != 2
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in arg)):
-        raise StudyError(f"{where}: draws.{key}.{kind} must be a list of 2 finite numbers, got {arg!r}")
-    a, b = float(arg[0]), float(arg[1])
+    a, b = check_value(f"draws.{key}.{kind}", arg, Field(vector(2)), StudyError, where)
     if kind == "uniform" and not a < b:
         raise StudyError(f"{where}: draws.{key}.uniform must be [low, high] with low < high, got {arg!r}")
     if kind == "normal" and not b > 0:
@@ -161,12 +185,9 @@ def _check_draw(where: str, key: str, spec) -> dict:
                                  f"(a number, or a table per subject.sex)")
             v = spec[field]
             table = v if isinstance(v, dict) else {"*": v}
-            for sex, x in table.items():
-                if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or (
-                        field == "sd" and x <= 0):
-                    raise StudyError(f"{where}: draws.{key}.{field}" + ("" if sex == "*" else f".{sex}")
-                                     + f" must be a {'positive ' if field == 'sd' else ''}number, got {x!r}")
-            out[field] = {k: float(x) for k, x in table.items()}
+            out[field] = {sex: check_value(f"draws.{key}.{field}" + ("" if sex == "*" else f".{sex}"), x,
+                                           Field(NUMBER, positive=field == "sd"), StudyError, where)
+                          for sex, x in table.items()}
     return out
 
 
@@ -196,22 +217,14 @@ def parse_study(text: str, source: str = "<string>", base_dir=None) -> Study:
     """
     from ..io.files import read_text
     from ..io.scenario import load_preset, preset_names
-    from ..model.laws import LAW_KINDS
 
     where = source
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{where}: not valid TOML: {exc}") from None
-    unknown = set(doc) - _TOP_KEYS
-    if unknown:
-        raise StudyError(f"{where}: unknown key {sorted(unknown)[0]!r} (keys: {', '.join(sorted(_TOP_KEYS))})")
-    for key in ("base", "law"):
-        if key not in doc:
-            raise StudyError(f"{where}: {key} is missing")
-    base = doc["base"]
-    if not isinstance(base, str):
-        raise StudyError(f"{where}: base must be a preset name or a scenario file, got {base!r}")
+    top = read_table(doc, "", _fields(), StudyError, source=where, tables=_TABLES)
+    base = top["base"]
     if base in preset_names():
         scenario = load_preset(base)
         base_text, base_source, base_folder = scenario.text, f"preset:{base}", None
@@ -221,30 +234,7 @@ def parse_study(text: str, source: str = "<string>", base_dir=None) -> Study:
             raise StudyError(f"{where}: base {base!r} is neither a preset ({', '.join(preset_names())}) "
                              f"nor a scenario file")
         base_text, base_source, base_folder = read_text(path, f"scenario '{path}'", StudyError), str(path), str(path.parent)
-    law = doc["law"]
-    if law not in LAW_KINDS:
-        raise StudyError(f"{where}: law must be one of {', '.join(LAW_KINDS)}, got {law!r}")
-    seeds = doc.get("seeds", 1)
-    if isinstance(seeds, bool) or not (isinstance(seeds, int) or (isinstance(seeds, list) and seeds)):
-        raise StudyError(f"{where}: seeds must be a count or a list of seeds, got {seeds!r}")
-    if isinstance(seeds, int):
-        if seeds < 1:
-            raise StudyError(f"{where}: seeds must be at least 1, got {seeds}")
-        seeds = list(range(seeds))
-    if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds) or len(set(seeds)) != len(seeds):
-        raise StudyError(f"{where}: seeds must be distinct non-negative integers, got {seeds!r}")
-    motion = _options(doc, "motion", MOTIONS, "kinematic", where)
-    preload = _options(doc, "preload", ("equilibrium", "free"), "equilibrium", where)
-    weights = _options(doc, "weights", ("inverse-variance", "equal"), "inverse-variance", where)
-    crossover = doc.get("rate_crossover_hz", 0.05)
-    if isinstance(crossover, bool) or not isinstance(crossover, (int, float)) or not 0 < crossover < 100:
-        raise StudyError(f"{where}: rate_crossover_hz must be a positive number of Hz, got {crossover!r}")
-    for key in ("name", "description"):
-        if key in doc and not isinstance(doc[key], str):
-            raise StudyError(f"{where}: {key} must be a string")
-    for key in ("set", "grid", "draws"):
-        if key in doc and not isinstance(doc[key], dict):
-            raise StudyError(f"{where}: [{key}] must be a table")
+    seeds = top["seeds"]
     fixed = _flatten(doc.get("set", {}))
     grid = {}
     for key, values in _flatten(doc.get("grid", {})).items():
@@ -256,10 +246,10 @@ def parse_study(text: str, source: str = "<string>", base_dir=None) -> Study:
     draw_seed = draws_doc.pop("seed", 0)
     draws = {key: _check_draw(where, key, spec)
              for key, spec in _flatten(draws_doc, stop=lambda d: any(k in d for k in DRAW_KINDS)).items()}
-    if draws and (count is None or isinstance(count, bool) or not isinstance(count, int) or count < 1):
-        raise StudyError(f"{where}: draws.count must be the number of subjects drawn per point (>= 1)")
-    if isinstance(draw_seed, bool) or not isinstance(draw_seed, int) or draw_seed < 0:
-        raise StudyError(f"{where}: draws.seed must be a non-negative integer, got {draw_seed!r}")
+    if draws and count is None:
+        raise StudyError(f"{where}: draws.count (the number of subjects drawn per point) is missing")
+    count = check_value("draws.count", count, Field(INTEGER, minimum=1 if draws else 0), StudyError, where)
+    draw_seed = check_value("draws.seed", draw_seed, Field(INTEGER, minimum=0), StudyError, where)
     for a, b, na, nb in ((fixed, grid, "set", "grid"), (fixed, draws, "set", "draws"), (grid, draws, "grid", "draws")):
         both = sorted(set(a) & set(b))
         if both:
@@ -267,10 +257,11 @@ def parse_study(text: str, source: str = "<string>", base_dir=None) -> Study:
     noise_keys = [k for k in list(grid) + list(draws) if k == "noise.seed"]
     if noise_keys or "noise.seed" in fixed:
         raise StudyError(f"{where}: noise.seed is set by the study's seeds, not by a key")
-    study = Study(name=doc.get("name", Path(source).stem), source=source, base_text=base_text,
-                  base_source=base_source, base_dir=base_folder, law=law, seeds=tuple(seeds), motion=motion,
-                  preload=preload, weights=weights, rate_crossover_hz=float(crossover), fixed=fixed, grid=grid,
-                  draws=draws, draw_count=int(count or 0), draw_seed=int(draw_seed), text=text)
+    study = Study(name=Path(source).stem if top["name"] is None else top["name"], source=source,
+                  base_text=base_text, base_source=base_source, base_dir=base_folder, law=top["law"],
+                  seeds=tuple(seeds), motion=top["motion"], preload=top["preload"], weights=top["weights"],
+                  rate_crossover_hz=top["rate_crossover_hz"], fixed=fixed, grid=grid, draws=draws,
+                  draw_count=int(count or 0), draw_seed=int(draw_seed), text=text)
     study_cases(study)          # builds every scenario: errors now, before any case runs
     return study
 

@@ -217,23 +217,72 @@ def test_gravity_of_the_truth_does_not_change_the_estimate(monkeypatch):
 
     import numpy as np
 
-    import pilotdyn.simulation.experiment as experiment
+    import pilotdyn.simulation.run as simulation_run
     from pilotdyn.studies import study
 
     text = 'base = "table6"\nlaw = "lvi-bias"\nseeds = 1\nmotion = ["direct"]\n[set]\nduration = 2.0\n'
     row = study_cases(parse_study(text, "s.toml"))[0]
     monkeypatch.setattr(study, "_CACHE", {})
     a = run_case(row)
-    original = experiment.simulate
+    original = simulation_run.simulate
+
+    calls = []
 
     def without_truth_gravity(*args, **kw):
+        calls.append(1)
         exp = original(*args, **kw)
         return replace(exp, truth=replace(exp.truth, gravity=np.zeros(3)))
 
-    monkeypatch.setattr(experiment, "simulate", without_truth_gravity)
+    monkeypatch.setattr(simulation_run, "simulate", without_truth_gravity)
     monkeypatch.setattr(study, "_CACHE", {})
     b = run_case(row)
-    assert a["status"] == b["status"] == "ok"
+    assert calls and a["status"] == b["status"] == "ok"
     estimates = [k for k in a if k.rsplit(".", 1)[-1] in ("k", "r") or "m0" in k]
     assert "wrist.k" in estimates and any("m0" in k for k in estimates)
     assert {k: b[k] for k in estimates} == {k: a[k] for k in estimates}
+
+
+def test_cases_of_one_simulation_share_it_and_batch_into_tasks(monkeypatch):
+    """Seeds, routes and noise levels of one point: one simulation, one placement; the tasks group
+    by simulation and each batched row equals the row of the case run alone."""
+    import pilotdyn.simulation.run as simulation_run
+    from pilotdyn.model.body import BodyModel
+    from pilotdyn.studies import study
+
+    text = BASE.replace("[grid]", '[grid]\n"subject.height" = [1.7, 1.8]')
+    rows = study_cases(parse_study(text, "s.toml"))
+    assert len(rows) == 2 * 2 * 2 * 2                         # levels x heights x seeds x motions
+    assert len({study.simulation_key(r["scenario"]) for r in rows}) == 2      # one per height
+    tasks = study._tasks(rows, 3)
+    assert [len(t) for t in tasks] == [3, 3, 2, 3, 3, 2]
+    assert all(len({study.simulation_key(r["scenario"]) for r in t}) == 1 for t in tasks)
+    assert sorted(r["case"] for t in tasks for r in t) == list(range(16))
+    sims, placements = [], []
+    original_sim, original_build = simulation_run.simulate, BodyModel.build_mechanism
+    monkeypatch.setattr(simulation_run, "simulate", lambda *a, **k: sims.append(1) or original_sim(*a, **k))
+    monkeypatch.setattr(BodyModel, "build_mechanism", lambda self, *a, **k: placements.append(1)
+                        or original_build(self, *a, **k))
+    monkeypatch.setattr(study, "_CACHE", {})
+    point = [r for r in rows if r["values"]["subject.height"] == 1.7]
+    batched = study.run_cases(point)
+    assert len(sims) == 1 and len(placements) == 2            # the simulation's body and the nominal one
+    assert [b["case_id"] for b in batched] == [r["case_id"] for r in point]
+    monkeypatch.setattr(study, "_CACHE", {})
+    for row, b in zip(point[::3], batched[::3]):
+        alone = run_case(row)
+        assert b["status"] == alone["status"] == "ok"
+        assert {k: v for k, v in b.items() if k not in ("wall_time",)} == \
+            {k: v for k, v in alone.items() if k not in ("wall_time",)}
+
+
+def test_a_case_simulates_the_true_body_of_its_model_error():
+    """[model_error] in a study: the record is made on the true body, identified on the nominal one."""
+    text = BASE.replace('[grid]\n"noise.level" = ["low", "high"]', '[grid]\n"model_error.forearm.mass" = [1.0, 0.7]')
+    text = text.replace('motion = ["direct", "kinematic"]', 'motion = ["truth"]').replace("seeds = 2", "seeds = 1")
+    rows = study_cases(parse_study(text, "s.toml"))
+    nominal, wrong = (run_case(r) for r in rows)
+    assert nominal["status"] == wrong["status"] == "ok"
+    assert abs(nominal["wrist.k.error_percent"]) < 1e-5      # same body: exact to round-off
+    # a forearm 30 % lighter than the model: the estimates absorb the wrong inertia (main before
+    # this test ignored [model_error] in studies: 0 % errors, an inverse crime)
+    assert max(abs(wrong[f"{j}.error_percent"]) for j in ("wrist.k", "elbow.k", "shoulder.k")) > 1.0

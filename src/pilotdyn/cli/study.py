@@ -31,7 +31,7 @@ def _cmd_study(args) -> int:
     study = load_study(args.study)
     try:
         run = run_study(study, args.output, workers=args.workers, scheduler=args.scheduler,
-                        retry_failed=args.retry_failed)
+                        retry_failed=args.retry_failed, task_size=args.task_size)
     except (KeyboardInterrupt, Terminated) as exc:
         how = "interrupted" if isinstance(exc, KeyboardInterrupt) else \
             f"terminated by signal {signal.Signals(exc.signum).name}"
@@ -60,7 +60,7 @@ def register_cli(subparsers) -> None:
         "study", help="Monte Carlo / population study over a grid of scenarios, on Dask; results in Parquet",
         description="Expand STUDY.toml (base scenario, law, seeds, [grid] of dotted scenario keys, [draws] "
                     "of subjects, identification options: docs/study.md) into cases and run them on a Dask "
-                    "cluster, one task per case. Finished cases are written as they arrive; a rerun of the "
+                    "cluster, the cases of one exact simulation batched into tasks. Finished cases are written as they arrive; a rerun of the "
                     "same command skips the cases already in the output and runs the rest.")
     p.add_argument("study", help="study file (TOML)")
     p.add_argument("-o", "--output", required=True, help="RESULTS.parquet to write (one row per case)")
@@ -70,6 +70,8 @@ def register_cli(subparsers) -> None:
                    help="run on an existing Dask cluster, e.g. tcp://head:8786, instead of a local one")
     p.add_argument("--retry-failed", action="store_true",
                    help="also rerun the cases stored with status 'failed' (default: keep them)")
+    p.add_argument("--task-size", type=int, default=8, metavar="N",
+                   help="most cases per Dask task, all of one exact simulation (default 8)")
     p.set_defaults(func=_cmd_study)
 
     p = subparsers.add_parser(

@@ -34,8 +34,8 @@ import numpy as np
 from ..errors import PilotdynError, Terminated
 from ..io.schema import INTEGER, NUMBER, STRING, Field, Kind, Mismatch, check_value, one_of, read_table, vector
 
-__all__ = ["Study", "StudyError", "load_study", "parse_study", "study_cases", "run_case", "run_study",
-           "read_results", "MOTIONS", "DRAW_KINDS", "StudyRun"]
+__all__ = ["Study", "StudyError", "load_study", "parse_study", "study_cases", "run_case", "run_cases",
+           "run_study", "read_results", "simulation_key", "MOTIONS", "DRAW_KINDS", "StudyRun"]
 
 #: Identification routes a study compares (``motion``): name -> column label.
 MOTIONS = {"direct": "ID", "kinematic": "ID+KIN", "kinematic+rates": "ID+KIN+RI", "truth": "truth"}
@@ -421,8 +421,9 @@ _CACHE_SIZE = 4
 
 
 def _cached(kind: str, key, make):
-    """Worker-process memo of the exact simulation and the reconstruction, keyed by content:
-    several cases of one grid point share them; the numbers do not depend on it."""
+    """Worker-process memo of the mechanism, the exact simulation, the noisy record and the
+    reconstruction, keyed by content: several cases of one grid point share them; the numbers
+    do not depend on it."""
     store = _CACHE.setdefault(kind, {})
     if key in store:
         store[key] = store.pop(key)         # most recent last
@@ -432,6 +433,49 @@ def _cached(kind: str, key, make):
     while len(store) > _CACHE_SIZE:
         store.pop(next(iter(store)))
     return value
+
+
+def simulation_key(text: str) -> str:
+    """What the exact simulation of a scenario depends on: its TOML without the ``[noise]`` table.
+
+    The cases of a grid point that differ only by seed, route or noise (``noise.level`` in the
+    grid) share one simulation, and the tasks of :func:`run_study` group them by this key.
+
+    Parameters
+    ----------
+    text : str
+        A case's scenario text (:func:`study_cases`, ``row["scenario"]``).
+
+    Returns
+    -------
+    str
+        A hash of the scenario's tables and keys other than ``noise``.
+    """
+    doc = tomllib.loads(text)
+    doc.pop("noise", None)
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()[:20]
+
+
+def _exact(row: dict):
+    """The case's parsed scenario, the exact experiment (simulated on the true body, with the
+    scenario's model error and co-contraction, as :func:`pilotdyn.simulation.run.run_scenario`)
+    and the nominal mechanism the identification uses; both memoised per worker process."""
+    import pickle
+
+    from ..io.scenario import parse_scenario
+    from ..simulation.run import run_scenario
+
+    text = row["scenario"]
+    scenario = parse_scenario(text, row["source"])
+
+    def mechanism():                                   # the subject's placement, once per body model
+        return scenario.model.build_mechanism()
+
+    def exact():
+        return run_scenario(scenario, progress=False, noise_level="none")
+
+    mech = _cached("mechanism", hashlib.sha256(pickle.dumps(scenario.model)).hexdigest(), mechanism)
+    return scenario, mech, _cached("exact", simulation_key(text), exact)
 
 
 def _identify(row: dict) -> dict:
@@ -447,25 +491,12 @@ def _identify(row: dict) -> dict:
         motion_from_truth,
         reconstruct,
     )
-    from ..io.scenario import parse_scenario
-    from ..simulation.experiment import simulate
     from ..simulation.measurement import apply_measurement_noise
     from ..simulation.noise import resolve_noise_level
-    from ..simulation.run import check_record_memory
     from .noise_study import noise_weights
 
     text = row["scenario"]
-
-    def exact():
-        s = parse_scenario(text, row["source"])
-        check_record_memory(s)
-        mech = s.model.build_mechanism()
-        t = s.test
-        exp = simulate(mech, t.law, t.excitation, s.model.mounts, duration=t.duration, sample_rate=t.sample_rate,
-                       substeps=t.substeps, gravity=t.gravity, progress=False, scenario_text=s.text)
-        return s, mech, exp
-
-    scenario, mech, exp = _cached("exact", text, exact)
+    scenario, mech, exp = _exact(row)
     noise = scenario.test.noise
     level = noise.level
     noisy = _cached("noisy", (text, row["seed"]), lambda: apply_measurement_noise(
@@ -547,6 +578,44 @@ def run_case(row: dict) -> dict:
     out["wall_time"] = time.perf_counter() - t0
     out["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return out
+
+
+def run_cases(rows: list) -> list:
+    """Run several cases in one task, in order: :func:`run_case` of each row.
+
+    The tasks of :func:`run_study` are such batches of cases that share an exact simulation
+    (:func:`simulation_key`), so that its cost, and the subject's placement, are paid once per
+    batch at most (the worker's memo keeps them for the next batch of the same point).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Cases of :func:`study_cases`.
+
+    Returns
+    -------
+    list of dict
+        One result row per case (:func:`run_case`), in the order of ``rows``.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return [run_case(row) for row in rows]
+
+
+def _tasks(todo: list, task_size: int) -> list:
+    """The cases to run, as batches of at most ``task_size`` cases of one simulation each: the
+    cases grouped by :func:`simulation_key` (first appearance order), each group cut in order."""
+    groups: dict = {}
+    for row in todo:
+        groups.setdefault(simulation_key(row["scenario"]), []).append(row)
+    return [group[i:i + task_size] for group in groups.values() for i in range(0, len(group), task_size)]
+
+
+def _failed_row(row: dict, reason: str) -> dict:
+    return {**{k: row[k] for k in ("case_id", "case", "point", "draw", "seed", "motion", "preload", "weights")},
+            "route": MOTIONS[row["motion"]], **row["values"], "status": "failed", "reason": reason[:300],
+            "wall_time": float("nan"), "worker": ""}
 
 
 # --------------------------------------------------------------------------- results on disk
@@ -677,7 +746,8 @@ class StudyRun:
 
 
 def run_study(study: Study, output, workers: int | None = None, scheduler: str | None = None,
-              progress: bool | None = None, retry_failed: bool = False, batch: int = 16) -> StudyRun:
+              progress: bool | None = None, retry_failed: bool = False, batch: int = 16,
+              task_size: int = 8) -> StudyRun:
     """Run a study's missing cases on Dask and write ``output`` (Parquet).
 
     Parameters
@@ -697,6 +767,10 @@ def run_study(study: Study, output, workers: int | None = None, scheduler: str |
         Rerun the cases whose stored status is ``failed``.
     batch : int
         Rows per part file.
+    task_size : int
+        Most cases per Dask task (:func:`run_cases`); a task holds cases of one exact
+        simulation only (:func:`simulation_key`). Larger tasks pay less scheduling, smaller
+        ones balance the workers better and lose less to a killed worker.
 
     Returns
     -------
@@ -733,10 +807,13 @@ def run_study(study: Study, output, workers: int | None = None, scheduler: str |
                         wall_time=time.perf_counter() - t0, workers=0, complete=True)
     if not (output.parent if str(output.parent) else Path(".")).is_dir():
         raise StudyError(f"{output}: the output folder {output.parent} does not exist")
+    if isinstance(task_size, bool) or not isinstance(task_size, int) or task_size < 1:
+        raise StudyError(f"--task-size must be a positive number of cases, got {task_size!r}")
     parts = _parts_dir(output)
     parts.mkdir(exist_ok=True)
     try:
-        ran, n_workers = _run_on_dask(study, todo, parts, workers, scheduler, progress, batch)
+        ran, n_workers = _run_on_dask(study, _tasks(todo, task_size), parts, workers, scheduler, progress,
+                                      batch)
     except (KeyboardInterrupt, Terminated, PilotdynError):
         _consolidate(output, study, len(rows))     # what finished is kept (a lost scheduler too)
         raise
@@ -746,7 +823,7 @@ def run_study(study: Study, output, workers: int | None = None, scheduler: str |
                     wall_time=time.perf_counter() - t0, workers=n_workers, complete=n == len(rows))
 
 
-def _run_on_dask(study, todo, parts: Path, workers, scheduler, progress, batch,
+def _run_on_dask(study, tasks, parts: Path, workers, scheduler, progress, batch,
                  flush_seconds: float = 5.0, worker_timeout: float = 60.0) -> tuple[int, int]:
     import logging
 
@@ -781,7 +858,7 @@ def _run_on_dask(study, todo, parts: Path, workers, scheduler, progress, batch,
     except PilotdynError:
         raise
     n_workers = len(client.scheduler_info().get("workers", {})) or (workers or 0)
-    bar = progress_bar(len(todo), progress, desc="study", unit="cases")
+    bar = progress_bar(sum(len(t) for t in tasks), progress, desc="study", unit="cases")
     pending = []
     ran = 0
     serial = itertools.count()
@@ -796,24 +873,23 @@ def _run_on_dask(study, todo, parts: Path, workers, scheduler, progress, batch,
             pending.clear()
 
     try:
-        futures = client.map(run_case, todo, pure=False, key=[f"case-{r['case_id']}" for r in todo])
+        keys = [f"cases-{hashlib.sha256(''.join(r['case_id'] for r in t).encode()).hexdigest()[:20]}" for t in tasks]
+        by_key = dict(zip(keys, tasks))
+        futures = client.map(run_cases, tasks, pure=False, key=keys)
         for fut in as_completed(futures):
             try:
-                pending.append(fut.result())
+                done = fut.result()
             except CancelledError:
-                raise OSError("the case's future was cancelled") from None
+                raise OSError("the task's future was cancelled") from None
             except Exception as exc:  # the task itself never raises: a worker died repeatedly
-                row = next(r for r in todo if f"case-{r['case_id']}" == fut.key)
-                pending.append({**{k: row[k] for k in ("case_id", "case", "point", "draw", "seed", "motion",
-                                                       "preload", "weights")}, "route": MOTIONS[row["motion"]],
-                                **row["values"], "status": "failed",
-                                "reason": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300],
-                                "wall_time": float("nan"), "worker": ""})
-            ran += 1
+                reason = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+                done = [_failed_row(row, reason) for row in by_key[fut.key]]
+            pending.extend(done)
+            ran += len(done)
             if len(pending) >= batch or time.monotonic() - last_flush[0] > flush_seconds:
                 flush()
             if bar is not None:
-                bar.update(1)
+                bar.update(len(done))
         flush()
     except (KeyboardInterrupt, Terminated):
         flush()

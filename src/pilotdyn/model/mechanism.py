@@ -324,6 +324,52 @@ class Mechanism:
             v = v - _min_norm(J, J @ v)
         return q, v, r
 
+    def restore_step(self, q: np.ndarray, v: np.ndarray, data, cdata, tol: float = 1e-14,
+                     fallback: float = 1e-9) -> np.ndarray:
+        """Put a state that drifted slightly off the closure back on it, in place.
+
+        The simulation's restore after each output sample (:func:`pilotdyn.simulation.experiment.simulate`):
+        the integration error moves the state off the manifold by far less than ``fallback``
+        (about 1e-10 per 5 ms step), so one minimum-norm Gauss-Newton step ``dq = -J^+ r``
+        leaves a residual of the order of ``|r|^2``, round-off, and needs no check; then the
+        velocity is made tangent, ``v -= J^+ J v``, with the Jacobian at the new ``q`` (the one
+        before the step would leave ``J v`` of order ``|dq| |v|``, 1e-10, enough for the grasp's
+        reaction to do work). Two kinematic passes, the second without the residual. A larger
+        residual is handed to :meth:`restore` (Gauss-Newton to ``tol``).
+
+        Parameters
+        ----------
+        q, v : ndarray of shape (8,)
+            Coordinates (rad) and rates (rad/s), modified in place.
+        data, cdata : pinocchio.Data, pinocchio.RigidConstraintData
+            Workspaces of ``model`` and ``constraint``.
+        tol : float
+            m and rad, the tolerance of :meth:`restore` on the fallback.
+        fallback : float
+            m and rad, residual norm (translation and rotation together) above which
+            :meth:`restore` is used.
+
+        Returns
+        -------
+        ndarray of shape (6,)
+            The closure residual before the step: translation (m), rotation (rad).
+        """
+        model, c = self.model, self.constraint
+        pin.computeJointJacobians(model, data, q)
+        c.calc(model, data, cdata)
+        r = -pin.log6(cdata.c1Mc2).vector
+        if not r.dot(r) <= fallback * fallback:
+            q_new, v_new, _ = self.restore(q, v, data, cdata, tol)
+            q[:] = q_new
+            v[:] = v_new
+            return r
+        q -= _min_norm(c.jacobian(model, data, cdata), r)
+        pin.computeJointJacobians(model, data, q)
+        c.calc(model, data, cdata)
+        J = c.jacobian(model, data, cdata)
+        v -= _min_norm(J, J @ v)
+        return r
+
     def null_space(self, q: np.ndarray) -> np.ndarray:
         """Orthonormal basis of the closure's tangent space at ``q``, shape (8, 2)."""
         J = self.closure_jacobian(q)

@@ -6,10 +6,10 @@ seat's acceleration enters exactly as a fictitious gravity ``g - a_seat(t)`` (Pi
 ``model.gravity``). Each evaluation of the dynamics is one call of Pinocchio's
 ``constraintDynamics`` (KKT of the weld, proximal solver); the integrator is the classical
 fixed-step Runge-Kutta 4 with the seat motion evaluated exactly at every stage. After each
-output sample the state is projected back on the closure manifold whenever the closure
-violation exceeds ``projection_tolerance`` (Gauss-Newton on the 6 closure equations, then
-the velocity made tangent), so the stored motion satisfies the closure, at position and
-velocity level, to round-off.
+output sample the state is projected back on the closure manifold (one Gauss-Newton step on
+the 6 closure equations, then the velocity made tangent: :meth:`Mechanism.restore_step`), so
+the stored motion satisfies the closure, at position and velocity level, to round-off; the
+closure violation of the stored samples is then computed for all of them at once.
 
 With gravity, the imposed law carries the preload ``m0`` that holds the initial configuration
 in static equilibrium (:func:`equilibrium_preload`).
@@ -189,12 +189,13 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
     gravity : ndarray of shape (3,)
         m/s^2, world frame: ``(0, 0, -9.80665)`` or zero (:func:`pilotdyn.model.dynamics.gravity_vector`).
     projection_tolerance : float
-        m and rad; closure violation above which the state is projected on the manifold
-        (position and velocity). The default, 1e-14, projects at practically every sample:
-        with 1e-11 the velocity drifted off the tangent space by about 1e-10, the
-        constraint reaction then did work (about 1e-9 of the joint power) and the
-        identification of weakly excited parameters suffered from it (Table 9 shoulder
-        damping y: 5.3 % error at 1e-11, 0.014 % at 1e-14).
+        m and rad; tolerance of the full Gauss-Newton projection used when a sample drifted
+        off the closure by more than 1e-9 (:meth:`Mechanism.restore_step`; the 5 ms steps
+        drift by about 1e-10). The state is projected at every sample (position and
+        velocity): when the projection ran only past a tolerance of 1e-11, the velocity
+        drifted off the tangent space by about 1e-10, the constraint reaction then did work
+        (about 1e-9 of the joint power) and the identification of weakly excited parameters
+        suffered from it (Table 9 shoulder damping y: 5.3 % error at 1e-11, 0.014 % at 1e-14).
     progress : bool, optional
         Show a progress bar (default: when standard error is a terminal).
     scenario_text : str
@@ -235,10 +236,11 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
     else:
         seat = excitation(n_samples / sample_rate, h / 2)
     dyn = Dynamics(mechanism, law, g)
-    QVA, worst = _integrate(mechanism, dyn, seat.acceleration, n_samples, substeps, h, sample_rate,
-                            projection_tolerance, progress_bar(duration, progress))
+    QVA = _integrate(mechanism, dyn, seat.acceleration, n_samples, substeps, h, sample_rate,
+                     projection_tolerance, progress_bar(duration, progress))
     nq = mechanism.nq
     Q, V, A = (np.ascontiguousarray(QVA[:, i * nq:(i + 1) * nq]) for i in range(3))
+    worst = _closure_violation(mechanism, Q)
     if max(worst) > 1e-9:
         raise SimulationError(f"closure violated by {max(worst):.2e} along the run")
     idx = np.arange(n_samples + 1) * substeps * 2
@@ -254,11 +256,22 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
 
 
 
+def _closure_violation(mechanism: Mechanism, Q: np.ndarray) -> tuple:
+    """Largest closure violation of the stored samples ``Q`` (n, nq): translation (m), rotation
+    (rad), of the residual ``-log6`` of :meth:`Mechanism.closure_residual`, all samples at once."""
+    from ..model.kinematics import batch_kinematics
+
+    bk = batch_kinematics(mechanism)
+    phi, _ = bk.closure(bk.placements(Q), jacobian=False)
+    return (float(np.sqrt(np.max(np.einsum("ni,ni->n", phi[:, :3], phi[:, :3])))),
+            float(np.sqrt(np.max(np.einsum("ni,ni->n", phi[:, 3:], phi[:, 3:])))))
+
+
 def _integrate(mechanism: Mechanism, dyn: Dynamics, seat_acc_grid: np.ndarray, n_samples: int,
                substeps: int, h: float, sample_rate: float, projection_tolerance: float, bar):
     """Classical RK4 from the initial configuration at rest, the closure restored at every output
-    sample: ``[q, v, a]`` of the ``n_samples + 1`` samples (shape (n + 1, 3 nq)) and the largest
-    closure violation before each restoration (m, rad). ``seat_acc_grid`` (m/s^2, world) is on
+    sample (:meth:`Mechanism.restore_step`): ``[q, v, a]`` of the ``n_samples + 1`` samples (shape
+    (n + 1, 3 nq)). ``seat_acc_grid`` (m/s^2, world) is on
     the half-step grid. The hot path of :func:`simulate`: everything it uses is bound locally."""
     evaluate = dyn.stacked()
     data = mechanism.model.createData()
@@ -290,8 +303,7 @@ def _integrate(mechanism: Mechanism, dyn: Dynamics, seat_acc_grid: np.ndarray, n
     # total gravity g - a_seat on the whole grid at once (the same numbers as row by row), as a
     # list of row views: list indexing is cheaper than array indexing
     gravity_rows = list(np.subtract(dyn.g, seat_acc_grid))
-    restore = mechanism.restore
-    worst_sq = [0.0, 0.0]  # squared norms: sqrt is monotonic, so the max commutes with it
+    restore_step = mechanism.restore_step
     quick_q_sq = 100.0 * (1.0 - 1e-12)
     isfinite = math.isfinite
     update_every = max(1, n_samples // 200)
@@ -299,17 +311,9 @@ def _integrate(mechanism: Mechanism, dyn: Dynamics, seat_acc_grid: np.ndarray, n
         for k in range(n_samples + 1):
             # output sample k: restore the closure if needed, store, check
             i2 = 2 * k * substeps
-            # restore the closure: positions when a component exceeds the tolerance, and the
-            # velocity made tangent at every sample (its drift is what makes the reactions work)
-            q_p, v_p, r = restore(q1, v1, data, cdata, projection_tolerance)
-            q1[:] = q_p
-            v1[:] = v_p
-            rt, rr = r[:3], r[3:]
-            st, sr = rt.dot(rt), rr.dot(rr)
-            if st > worst_sq[0]:
-                worst_sq[0] = float(st)
-            if sr > worst_sq[1]:
-                worst_sq[1] = float(sr)
+            # restore the closure at every sample: one Gauss-Newton step on the positions and the
+            # velocity made tangent (its drift is what makes the reactions work), in place
+            restore_step(q1, v1, data, cdata, projection_tolerance)
             evaluate(x1, q1, v1, a1, gravity_rows[i2])
             QVA[k] = W[0]
             # diverged: a non-finite acceleration or |q_i| > 10 rad; a finite a.a and a small
@@ -348,7 +352,7 @@ def _integrate(mechanism: Mechanism, dyn: Dynamics, seat_acc_grid: np.ndarray, n
     finally:
         if bar is not None:
             bar.close()
-    return QVA, np.sqrt(np.array(worst_sq))
+    return QVA
 
 
 def measured_seat_motion(experiment: Experiment):

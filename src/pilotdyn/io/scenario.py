@@ -191,16 +191,34 @@ def parse_scenario(text: str, source: str = "<string>", base_dir=None) -> Scenar
     ScenarioError
         Naming the source and the field at fault.
     """
+    return _parse(text, source, base_dir, lambda doc, text: _build(doc, text, source))
+
+
+def _parse(text: str, source: str, base_dir, build, follow_subject_file: bool = True):
+    """``build(doc, text)`` of a TOML text, every error a :class:`ScenarioError` naming ``source``.
+
+    The one reader of scenario-like texts (scenario, body model, overrides, gravity): the
+    TOML decoded, a ``subject_file`` followed (``doc`` and ``text`` then carry its tables,
+    see :func:`_with_subject_file`), then ``build`` reads the tables.
+    """
     try:
         try:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ScenarioError(f"not valid TOML: {exc}") from None
-        if "subject_file" in doc:
+        if follow_subject_file and "subject_file" in doc:
             doc, text = _with_subject_file(doc, text, base_dir)
-        return _build(doc, text, source)
+        return build(doc, text)
     except PilotdynError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
+
+
+def _file(path, what: str) -> tuple[str, str, Path]:
+    """A scenario-like file's text, its name in messages and its folder (for a ``subject_file``)."""
+    from .files import read_text
+
+    path = Path(path)
+    return read_text(path, f"{what} '{path}'", ScenarioError), str(path), path.parent
 
 
 def _with_subject_file(doc: dict, text: str, base_dir):
@@ -346,10 +364,7 @@ def load_scenario(path) -> Scenario:
     ScenarioError
         If the file cannot be read or a field is at fault (naming the file and the field).
     """
-    from .files import read_text
-
-    path = Path(path)
-    return parse_scenario(read_text(path, f"scenario '{path}'", ScenarioError), str(path), path.parent)
+    return parse_scenario(*_file(path, "scenario"))
 
 
 # keys a body-model file may hold besides the model's own tables: a scenario's test keys and
@@ -385,17 +400,11 @@ def parse_body_model(text: str, source: str = "<string>", base_dir=None) -> Body
     ScenarioError
         Naming the source and the field at fault (any other top-level key or table is one).
     """
-    try:
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"not valid TOML: {exc}") from None
-        if "subject_file" in doc:
-            doc, _ = _with_subject_file(doc, text, base_dir)
+    def build(doc, _):
         read_table(doc, "", _BODY_FILE_TOP, ScenarioError, tables=_BODY_FILE_TABLES)
         return _body_model(doc)
-    except PilotdynError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
+
+    return _parse(text, source, base_dir, build)
 
 
 def load_body_model(path) -> BodyModel:
@@ -416,10 +425,7 @@ def load_body_model(path) -> BodyModel:
     ScenarioError
         If the file cannot be read or a field is at fault (naming the file and the field).
     """
-    from .files import read_text
-
-    path = Path(path)
-    return parse_body_model(read_text(path, f"body model '{path}'", ScenarioError), str(path), path.parent)
+    return parse_body_model(*_file(path, "body model"))
 
 
 def scenario_gravity(text: str, source: str = "<string>") -> np.ndarray:
@@ -442,15 +448,11 @@ def scenario_gravity(text: str, source: str = "<string>") -> np.ndarray:
     ScenarioError
         If the text is not TOML or ``gravity`` is not true or false.
     """
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
-    try:
+    def build(doc, _):
         return gravity_vector(check_value("gravity", doc.get("gravity", False), _SCHEMA[""]["gravity"],
                                           ScenarioError))
-    except ScenarioError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
+
+    return _parse(text, source, None, build, follow_subject_file=False)
 
 
 def preset_names() -> tuple[str, ...]:
@@ -511,13 +513,7 @@ def override_scenario(text: str, overrides: dict, source: str = "<string>", base
     ScenarioError
         Naming ``source`` and the key at fault (unknown field, wrong type, ...).
     """
-    try:
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"not valid TOML: {exc}") from None
-        if "subject_file" in doc:
-            doc, _ = _with_subject_file(doc, text, base_dir)
+    def build(doc, _):
         for key, value in overrides.items():
             node, parts = doc, key.split(".")
             for i, part in enumerate(parts[:-1]):
@@ -527,7 +523,6 @@ def override_scenario(text: str, overrides: dict, source: str = "<string>", base
             node[parts[-1]] = value
         flat = [f"{k} = {toml_value(v)}" for k, v in doc.items() if not isinstance(v, dict)]
         tables = ["\n".join(toml_tables(k, v)) for k, v in doc.items() if isinstance(v, dict)]
-        new_text = "\n".join(flat) + "\n\n" + "\n".join(tables)
-        return _build(doc, new_text, source)
-    except PilotdynError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
+        return _build(doc, "\n".join(flat) + "\n\n" + "\n".join(tables), source)
+
+    return _parse(text, source, base_dir, build)

@@ -410,19 +410,72 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
     ``PacketCounter`` and the update rate; it starts at 0 on the first row. Columns
     the reader does not use (date and UTC fields, free acceleration, ...) are ignored
     and never parsed.
+
+    The steps, each a function of this module: :func:`_read_lines`, :func:`_sections`
+    (header, column names, data lines), :func:`_column_names`, :func:`_present_groups`,
+    :func:`_data_fields`, :func:`_parse_columns`, :func:`_header_values`,
+    :func:`_packet_counter`, :func:`_time_base`, :func:`_vectors`,
+    :func:`_orientation_forms` and :func:`_orientation`.
     """
     path = Path(path)
     where = _where(path)
+    lines = _read_lines(path)
+    header, col_line_no, data_no, data = _sections(lines, where)
+    name_line = lines[col_line_no - 1]
+    sep, names, units = _column_names(name_line, where, col_line_no)
+    col = {name: j for j, name in enumerate(names) if name}
+    present = _present_groups(col, where, col_line_no, bool(data))
+    rows = _data_fields(name_line, data, sep, len(names), data_no, where, col_line_no)
+    n = len(rows)
+    row_lines = np.asarray(data_no)
+    block, texts, wanted = _parse_columns(path, rows, col, present, row_lines)
+    rate, device_id, coordinate_system = _header_values(header, path, update_rate_hz, where)
+
+    # used columns: (names, array or None); an array's non-finite rows are nan_rows
+    uses: list[tuple[tuple[str, ...], np.ndarray | None]] = []
+    counter = _packet_counter(block, texts, wanted, row_lines, where)
+    if counter is not None:
+        uses.append(((_COUNTER,), None))
+    time, time_source, time_use = _time_base(block, counter, rate, n, where, update_rate_hz is not None)
+    uses += time_use
+    specific_force, angular_velocity, magnetic_field, vector_uses = _vectors(block, present, header,
+                                                                             units, gyro_unit, where)
+    uses += vector_uses
+    forms = _orientation_forms(block, present, n, row_lines, where)
+    orientation, orientation_source, orientation_use = _orientation(forms, row_lines, where)
+    uses += orientation_use
+
+    nan_rows = np.zeros(n, dtype=bool)
+    for _, arr in uses:
+        if arr is not None:
+            nan_rows |= ~np.all(np.isfinite(arr.reshape(n, -1)), axis=1)
+    return XsensRecord(
+        time=time, packet_counter=counter, specific_force=specific_force,
+        angular_velocity=angular_velocity, magnetic_field=magnetic_field,
+        orientation=orientation, update_rate_hz=rate, device_id=device_id,
+        coordinate_system=coordinate_system, source_path=path, header=tuple(header),
+        nan_rows=nan_rows, columns=tuple(names), columns_used=tuple(c for cols, _ in uses for c in cols),
+        time_source=time_source, orientation_source=orientation_source)
+
+
+def _read_lines(path: Path) -> list[str]:
+    """The file's lines, decoded (UTF-8, a byte-order mark dropped), without line ends."""
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise XsensFormatError(f"{where} cannot be read ({exc.strerror or exc}).") from None
-    text = raw.decode("utf-8-sig", errors="replace")
-    lines = text.split("\n")
+        raise XsensFormatError(f"{_where(path)} cannot be read ({exc.strerror or exc}).") from None
+    lines = raw.decode("utf-8-sig", errors="replace").split("\n")
     if lines and lines[-1] == "":
         lines.pop()
-    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
+    return [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
 
+
+def _sections(lines: list[str], where: str) -> tuple[list[str], int, list[int], list[str]]:
+    """The ``//`` header lines, the column-name line's number, the data lines and their numbers.
+
+    Blank lines are skipped; the first other line after the header holds the column names.
+    Raises when there is no column-name line.
+    """
     header: list[str] = []
     col_line_no = None
     data_no: list[int] = []
@@ -442,9 +495,16 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
             raise XsensFormatError(f"{where} is empty: line 1 should hold the column names.")
         raise XsensFormatError(f"{where} has no column-name line after its header "
                                f"(line {len(lines) + 1}).")
+    return header, col_line_no, data_no, data
 
-    sep = _detect_separator(lines[col_line_no - 1])
-    raw_names = _split(lines[col_line_no - 1].strip(" \r"), sep)
+
+def _column_names(line: str, where: str, line_no: int) -> tuple[str | None, list[str], dict]:
+    """Separator, column names (unit suffixes such as ``Gyr_X (deg/s)`` removed) and units.
+
+    Raises when a name appears twice.
+    """
+    sep = _detect_separator(line)
+    raw_names = _split(line.strip(" \r"), sep)
     # a trailing separator on the column line gives one empty name: drop it
     if len(raw_names) > 1 and raw_names[-1] == "":
         raw_names.pop()
@@ -458,37 +518,50 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
     seen = set()
     for name in names:
         if name and name in seen:
-            raise XsensFormatError(f"{where} line {col_line_no}: column {name} appears twice.")
+            raise XsensFormatError(f"{where} line {line_no}: column {name} appears twice.")
         seen.add(name)
-    col = {name: j for j, name in enumerate(names) if name}
+    return sep, names, units
 
+
+def _present_groups(col: dict, where: str, line_no: int, has_data: bool) -> dict[str, bool]:
+    """Which column groups (``acc``, ``gyr``, ``mag``, ``quat``, ``mat``, ``euler``) the file has.
+
+    Raises when the file cannot be timed (no ``PacketCounter`` and no ``SampleTimeFine``), a
+    group is partial, there is no sensor or orientation group, or there is no data line.
+    """
     if _COUNTER not in col and _STF not in col:
         raise XsensFormatError(
             f"{where} has no {_COUNTER} or {_STF} column in its column names (line "
-            f"{col_line_no}), so its samples cannot be timed.")
+            f"{line_no}), so its samples cannot be timed.")
     present = {}
     for group, members in _GROUPS.items():
         have = [m for m in members if m in col]
         if have and len(have) < len(members):
             missing = next(m for m in members if m not in col)
             raise XsensFormatError(f"{where} has column {have[0]} but no column {missing} "
-                                   f"(column names on line {col_line_no}).")
+                                   f"(column names on line {line_no}).")
         present[group] = bool(have)
     if not any(present[g] for g in ("acc", "gyr", "quat", "mat", "euler")):
         raise XsensFormatError(f"{where} has no Acc_X..Z, Gyr_X..Z or orientation (Quat_q0..q3, "
                                f"Mat[i][j], Roll/Pitch/Yaw) columns (column names on line "
-                               f"{col_line_no}).")
-    if not data:
+                               f"{line_no}).")
+    if not has_data:
         raise XsensFormatError(f"{where} has no data rows after its column names on line "
-                               f"{col_line_no}.")
+                               f"{line_no}.")
+    return present
 
-    # split all rows; check field counts (vectorised)
-    n_cols = len(names)
+
+def _data_fields(name_line: str, data: list[str], sep: str | None, n_cols: int, data_no: list[int],
+                 where: str, line_no: int) -> list[list[str]]:
+    """The fields of every data line; raises on a line with fewer or more than ``n_cols``.
+
+    A trailing separator (one empty last field) is tolerated; a blank-separated file is split
+    by :func:`_split_blank_rows`.
+    """
     if sep is None:
-        rows = _split_blank_rows(lines[col_line_no - 1], data, n_cols)
+        rows = _split_blank_rows(name_line, data, n_cols)
     else:
         rows = [_split(line, sep) for line in data]
-    if sep is not None:
         # a trailing separator adds one empty field: tolerate it
         for r in rows:
             if len(r) == n_cols + 1 and r[-1] == "":
@@ -500,30 +573,31 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
         relation = "fewer" if lengths[i] < n_cols else "more"
         raise XsensFormatError(
             f"{where} line {data_no[i]} has {lengths[i]} fields, {relation} than the "
-            f"{n_cols} column names on line {col_line_no}.")
-    n = len(rows)
-    row_lines = np.asarray(data_no)
+            f"{n_cols} column names on line {line_no}.")
+    return rows
 
+
+def _parse_columns(path: Path, rows, col: dict, present: dict, row_lines: np.ndarray):
+    """The used columns as floats: ``{name: (n,)}``, their texts (n, k) and names (k).
+
+    Only the counter, SampleTimeFine and the present groups are parsed (empty -> NaN).
+    """
     wanted = [name for name in (_COUNTER, _STF) if name in col]
     for group, members in _GROUPS.items():
         if present[group]:
             wanted.extend(members)
     idx = [col[name] for name in wanted]
+    n = len(rows)
     texts = np.array([[r[j] for j in idx] for r in rows], dtype=str).reshape(n, len(idx))
     values = _parse_float_block(path, texts, wanted, row_lines)
-    block = {name: values[:, k] for k, name in enumerate(wanted)}
+    return {name: values[:, k] for k, name in enumerate(wanted)}, texts, wanted
 
-    def group_values(group):
-        return np.column_stack([block[m] for m in _GROUPS[group]])
 
-    used: list[str] = []
-    nan_rows = np.zeros(n, dtype=bool)
+def _header_values(header: list[str], path: Path, update_rate_hz, where: str):
+    """Update rate (Hz; the argument wins over the header), device id and global frame.
 
-    def use(names_, arr):
-        used.extend(names_)
-        nan_rows[:] |= ~np.all(np.isfinite(arr.reshape(n, -1)), axis=1)
-
-    # header metadata
+    The device id comes from the header, else from the ``_XXXXXXXX`` that ends the file name.
+    """
     info = _parse_header(header)
     rate = None
     if "updaterate" in info:
@@ -543,30 +617,40 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
     coordinate_system = info.get("coordinatesystem") or None
     if coordinate_system is not None:
         coordinate_system = coordinate_system.split()[0].upper()
+    return rate, device_id, coordinate_system
 
-    # packet counter
-    counter = None
-    if _COUNTER in block:
-        c = block[_COUNTER]
-        badc = ~np.isfinite(c) | (c != np.round(c)) | (c < 0)
-        if np.any(badc):
-            i = int(np.flatnonzero(badc)[0])
-            raise XsensFormatError(
-                f"{where} line {row_lines[i]}, column {_COUNTER}: "
-                f"{texts[i, wanted.index(_COUNTER)].strip()!r} is not a packet counter "
-                f"(a non-negative integer).")
-        counter = c.astype(np.int64)
-        used.append(_COUNTER)
 
-    # time: SampleTimeFine when complete, else counter / rate
+def _packet_counter(block: dict, texts, wanted: list, row_lines, where: str) -> np.ndarray | None:
+    """``PacketCounter`` as int64 (None without the column); raises on a value that is not one."""
+    if _COUNTER not in block:
+        return None
+    c = block[_COUNTER]
+    badc = ~np.isfinite(c) | (c != np.round(c)) | (c < 0)
+    if np.any(badc):
+        i = int(np.flatnonzero(badc)[0])
+        raise XsensFormatError(
+            f"{where} line {row_lines[i]}, column {_COUNTER}: "
+            f"{texts[i, wanted.index(_COUNTER)].strip()!r} is not a packet counter "
+            f"(a non-negative integer).")
+    return c.astype(np.int64)
+
+
+def _time_base(block: dict, counter, rate, n: int, where: str, rate_given: bool):
+    """``time`` (s from the first row), its source and the columns it uses.
+
+    SampleTimeFine when filled on every row, else counter / rate, else the rows that have a
+    SampleTimeFine (others NaN); None when the file cannot be timed without a rate. Raises
+    when the declared rate disagrees with SampleTimeFine; warns when time is not increasing.
+    """
     time = None
     time_source = None
+    uses = []
     stf = block.get(_STF)
     stf_ok = stf is not None and np.all(np.isfinite(stf))
     if stf_ok:
         time = _unwrap(np.round(stf).astype(np.int64), SAMPLE_TIME_FINE_WRAP) / SAMPLE_TIME_FINE_HZ
         time_source = _STF
-        used.append(_STF)
+        uses.append(((_STF,), None))
     elif counter is not None and rate is not None:
         time = _unwrap(counter, PACKET_COUNTER_WRAP) / rate
         time_source = _COUNTER
@@ -576,27 +660,40 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
         time[finite] = _unwrap(np.round(stf[finite]).astype(np.int64),
                                SAMPLE_TIME_FINE_WRAP) / SAMPLE_TIME_FINE_HZ
         time_source = _STF
-        use([_STF], stf)
+        uses.append(((_STF,), stf))
     elif counter is None:
         raise XsensFormatError(
             f"{where} has no {_COUNTER} column and its {_STF} column is empty on every "
             f"row, so its samples cannot be timed.")
     if stf_ok and rate is not None and n >= 2:
-        _check_rate_against_stf(where, time, counter, rate, update_rate_hz is not None)
+        _check_rate_against_stf(where, time, counter, rate, rate_given)
     if time is not None:
         steps = np.diff(time[np.isfinite(time)])
         if np.any(steps <= 0):
             warnings.warn(f"{where}: time is not strictly increasing (repeated or reset "
-                          f"{time_source}).", XsensWarning, stacklevel=2)
+                          f"{time_source}).", XsensWarning, stacklevel=3)
+    return time, time_source, uses
 
-    # vectors
+
+def _group_values(block: dict, group: str) -> np.ndarray:
+    """The columns of one group side by side, (n, k)."""
+    return np.column_stack([block[m] for m in _GROUPS[group]])
+
+
+def _vectors(block: dict, present: dict, header: list, units: dict, gyro_unit, where: str):
+    """Specific force (m/s^2), angular velocity (rad/s) and magnetic field, and the columns used.
+
+    The gyroscope's unit, unless given, is deg/s when a header line about it or a column's
+    unit says so, else rad/s.
+    """
     specific_force = angular_velocity = magnetic_field = None
+    uses = []
     if present["acc"]:
-        specific_force = group_values("acc")
-        use(_ACC, specific_force)
+        specific_force = _group_values(block, "acc")
+        uses.append((_ACC, specific_force))
     if present["gyr"]:
-        angular_velocity = group_values("gyr")
-        use(_GYR, angular_velocity)
+        angular_velocity = _group_values(block, "gyr")
+        uses.append((_GYR, angular_velocity))
         if gyro_unit is None:
             gyro_unit = "rad/s"
             if any(_GYRO_WORDS.search(h) and _DEG_PER_S.search(h) for h in header) or any(
@@ -609,13 +706,17 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
         if gyro_unit == "deg/s":
             angular_velocity = np.radians(angular_velocity)
     if present["mag"]:
-        magnetic_field = group_values("mag")
-        use(_MAG, magnetic_field)
+        magnetic_field = _group_values(block, "mag")
+        uses.append((_MAG, magnetic_field))
+    return specific_force, angular_velocity, magnetic_field, uses
 
-    # orientation: every form present is converted; the first of Quat, Mat, Euler wins
+
+def _orientation_forms(block: dict, present: dict, n: int, row_lines, where: str) -> dict:
+    """Every orientation form of the file as quaternions: ``{'Quat'|'Mat'|'Euler': (q, valid,
+    first_w_positive, columns)}``, in that order; raises on a row that is not a rotation."""
     forms = {}
     if present["quat"]:
-        q = group_values("quat")
+        q = _group_values(block, "quat")
         norm = np.linalg.norm(q, axis=1)
         ok = np.isfinite(norm)
         badq = ok & (np.abs(norm - 1.0) > ROTATION_TOLERANCE)
@@ -625,7 +726,7 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
                                    f"{norm[i]:.6g}, not a unit quaternion.")
         forms["Quat"] = (q / norm[:, None], ok, False, _QUAT)
     if present["mat"]:
-        M = group_values("mat").reshape(n, 3, 3).transpose(0, 2, 1)  # columns listed first
+        M = _group_values(block, "mat").reshape(n, 3, 3).transpose(0, 2, 1)  # columns listed first
         ok = np.all(np.isfinite(M.reshape(n, 9)), axis=1)
         q = np.full((n, 4), np.nan)
         if np.any(ok):
@@ -641,37 +742,35 @@ def read_xsens(path, *, update_rate_hz: float | None = None,
             q[ok] = qv / np.linalg.norm(qv, axis=1)[:, None]
         forms["Mat"] = (q, ok, True, _MAT)
     if present["euler"]:
-        e = group_values("euler")
+        e = _group_values(block, "euler")
         ok = np.all(np.isfinite(e), axis=1)
         q = np.full((n, 4), np.nan)
         q[ok] = _quat_from_euler_deg(e[ok])
         forms["Euler"] = (q, ok, True, _EULER)
+    return forms
 
-    orientation = None
-    orientation_source = None
-    if forms:
-        orientation_source = next(iter(forms))
-        q, ok, first_w_positive, members = forms[orientation_source]
-        use(members, q)
-        orientation = _sign_continuous(q, ok, first_w_positive)
-        for other, (q2, ok2, _, _) in list(forms.items())[1:]:
-            both = ok & ok2
-            if np.any(both):
-                angle = _angle_between(orientation[both], q2[both])
-                if angle.max() > ORIENTATION_AGREEMENT_RAD:
-                    i = int(np.flatnonzero(both)[np.argmax(angle)])
-                    warnings.warn(
-                        f"{where}: orientation from {other} differs from {orientation_source} "
-                        f"by up to {angle.max():.3g} rad (line {row_lines[i]}); "
-                        f"{orientation_source} is used.", XsensWarning, stacklevel=2)
 
-    return XsensRecord(
-        time=time, packet_counter=counter, specific_force=specific_force,
-        angular_velocity=angular_velocity, magnetic_field=magnetic_field,
-        orientation=orientation, update_rate_hz=rate, device_id=device_id,
-        coordinate_system=coordinate_system, source_path=path, header=tuple(header),
-        nan_rows=nan_rows, columns=tuple(names), columns_used=tuple(used),
-        time_source=time_source, orientation_source=orientation_source)
+def _orientation(forms: dict, row_lines, where: str):
+    """The first form (Quat, else Mat, else Euler), sign-continuous, its name and columns used.
+
+    Warns when another form disagrees with it by more than ``ORIENTATION_AGREEMENT_RAD``.
+    """
+    if not forms:
+        return None, None, []
+    orientation_source = next(iter(forms))
+    q, ok, first_w_positive, members = forms[orientation_source]
+    orientation = _sign_continuous(q, ok, first_w_positive)
+    for other, (q2, ok2, _, _) in list(forms.items())[1:]:
+        both = ok & ok2
+        if np.any(both):
+            angle = _angle_between(orientation[both], q2[both])
+            if angle.max() > ORIENTATION_AGREEMENT_RAD:
+                i = int(np.flatnonzero(both)[np.argmax(angle)])
+                warnings.warn(
+                    f"{where}: orientation from {other} differs from {orientation_source} "
+                    f"by up to {angle.max():.3g} rad (line {row_lines[i]}); "
+                    f"{orientation_source} is used.", XsensWarning, stacklevel=3)
+    return orientation, orientation_source, [(members, q)]
 
 
 # --------------------------------------------------------------------------- writing

@@ -26,7 +26,7 @@ import pinocchio as pin
 
 from ..model.mechanism import Mechanism
 
-__all__ = ["PowerBalance", "power_balance", "joint_power"]
+__all__ = ["PowerBalance", "power_balance", "joint_power", "joint_power_rnea"]
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,16 @@ class PowerBalance:
 def joint_power(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndarray,
                 seat_acceleration: np.ndarray, gravity: np.ndarray) -> np.ndarray:
     """Power of the deformable joints from the motion (Eq. 17), W, shape (n,).
+
+    ``q̇ . RNEA`` is the rate of the bodies' kinetic energy relative to the seat minus the
+    power of the total gravity, body by body (the gyroscopic term does no work):
+    ``Pi_j = sum_b m_b v_b . (a_b - g_tot) + omega_b . I_b alpha_b``, with ``v_b``, ``a_b`` the
+    velocity and acceleration of body ``b``'s centre of mass, ``omega_b``, ``alpha_b`` its
+    angular velocity and acceleration, ``I_b`` its inertia about the centre of mass (world
+    axes) and ``g_tot = gravity - a_seat``. Evaluated for all samples at once by a forward
+    recursion over the joints (:mod:`pilotdyn.model.kinematics` placements); an arm model with
+    joints the batch kinematics does not support is evaluated sample by sample with
+    Pinocchio's RNEA. The two agree to round-off (``tests/test_estimation_power_balance.py``).
 
     Parameters
     ----------
@@ -61,6 +71,53 @@ def joint_power(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndarra
         W, ``Pi_j = q̇ . RNEA(q, q̇, q̈; gravity = gravity - a_seat)`` (module docstring):
         the power that the joint moments put into the mechanism, ``-m . q̇`` on an exact
         motion (negative on average for a damper, ``docs/conventions.md``).
+    """
+    from ..errors import ConfigurationError
+    from ..model.kinematics import batch_kinematics
+
+    q, v, a = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, v, a))
+    try:
+        bk = batch_kinematics(mechanism)
+    except ConfigurationError:
+        return joint_power_rnea(mechanism, q, v, a, seat_acceleration, gravity)
+    g_tot = np.asarray(gravity, dtype=float) - np.asarray(seat_acceleration, dtype=float)
+    pl = bk.placements(q)
+    model = mechanism.model
+    n = q.shape[0]
+    zero = np.zeros((n, 3))
+    omega, alpha, vel, acc = [zero] * model.njoints, [zero] * model.njoints, [zero] * model.njoints, \
+        [zero] * model.njoints                           # of each joint's body, its origin's
+    out = np.zeros(n)
+    for j in range(1, model.njoints):
+        par, col = bk.parents[j], bk.idx_q[j]
+        z, qd, qdd = pl.axis[j], v[:, col, None], a[:, col, None]
+        arm = pl.p[j] - pl.p[par]                        # the joint's origin is fixed to its parent
+        w_p = omega[par]
+        vel[j] = vel[par] + np.cross(w_p, arm)
+        acc[j] = acc[par] + np.cross(alpha[par], arm) + np.cross(w_p, np.cross(w_p, arm))
+        omega[j] = w_p + z * qd
+        alpha[j] = alpha[par] + z * qdd + np.cross(w_p, z) * qd
+        inertia = model.inertias[j]
+        if inertia.mass == 0.0:
+            continue
+        R = pl.R[j]
+        r = np.einsum("nij,j->ni", R, inertia.lever)    # origin to centre of mass, world
+        w, al = omega[j], alpha[j]
+        v_c = vel[j] + np.cross(w, r)
+        a_c = acc[j] + np.cross(al, r) + np.cross(w, np.cross(w, r))
+        w_local = np.einsum("nji,nj->ni", R, w)
+        al_local = np.einsum("nji,nj->ni", R, al)
+        out += inertia.mass * np.einsum("ni,ni->n", v_c, a_c - g_tot)
+        out += np.einsum("ni,ij,nj->n", w_local, np.asarray(inertia.inertia), al_local)
+    return out
+
+
+def joint_power_rnea(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndarray,
+                     seat_acceleration: np.ndarray, gravity: np.ndarray) -> np.ndarray:
+    """:func:`joint_power` sample by sample with Pinocchio's RNEA (W, shape (n,)).
+
+    The reference of :func:`joint_power`, and its route for arm models whose joints the
+    batch kinematics does not support. Parameters as :func:`joint_power`.
     """
     model = mechanism.model
     data = model.createData()

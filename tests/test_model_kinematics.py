@@ -58,3 +58,15 @@ def test_logarithms_small_and_large_angles():
     assert np.allclose(theta, np.linalg.norm(w, axis=1), rtol=1e-12)
     ref = np.array([pin.log6(pin.SE3(Ri, pi)).vector for Ri, pi in zip(R, p)])
     assert np.allclose(closure_residual(R, p), ref, rtol=1e-12, atol=1e-15)
+
+
+def test_closure_residuals_of_many_configurations_match_pinocchio_per_sample():
+    from pilotdyn.model.kinematics import closure_residuals
+
+    mech = load_preset("table12-xyz").model.build_mechanism()
+    q = np.random.default_rng(5).normal(scale=0.2, size=(40, mech.nq))
+    data, cdata = mech.model.createData(), mech.constraint.createData()
+    ref = np.array([mech.closure_residual(qi, data, cdata) for qi in q])
+    assert np.abs(ref).max() > 1e-2
+    np.testing.assert_allclose(closure_residuals(mech, q), ref, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(closure_residuals(mech, mech.q0()), 0.0, atol=1e-14)

@@ -47,6 +47,7 @@ from scipy.interpolate import make_interp_spline, make_smoothing_spline
 from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigurationError, ExperimentFileError, ReconstructionError
+from ..model.kinematics import closure_residuals
 from ..model.mechanism import Mechanism
 from .reconstruction import Motion
 
@@ -204,9 +205,7 @@ def direct_motion(mechanism: Mechanism, experiment, smoothing: float = 0.0) -> M
     """
     q = direct_coordinates(mechanism, experiment)
     v, a = differentiate(experiment.time, q, smoothing)
-    data = mechanism.model.createData()
-    cdata = mechanism.constraint.createData()
-    res = np.array([mechanism.closure_residual(qi, data, cdata) for qi in q])
+    res = closure_residuals(mechanism, q)
     fit = {"closure_translation": float(np.sqrt(np.mean(np.sum(res[:, :3] ** 2, axis=1)))),
            "closure_rotation": float(np.sqrt(np.mean(np.sum(res[:, 3:] ** 2, axis=1))))}
     return Motion(time=experiment.time, q=q, v=v, a=a, seat_acceleration=experiment.seat_acceleration,

@@ -26,7 +26,8 @@ import pinocchio as pin
 from ..errors import ConfigurationError
 from .mechanism import Mechanism
 
-__all__ = ["BatchKinematics", "Placements", "batch_kinematics", "log3", "closure_residual"]
+__all__ = ["BatchKinematics", "Placements", "batch_kinematics", "log3", "closure_residual",
+           "closure_residuals"]
 
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 
@@ -300,3 +301,29 @@ def batch_kinematics(mechanism: Mechanism) -> BatchKinematics:
     BatchKinematics
     """
     return BatchKinematics(mechanism)
+
+
+def closure_residuals(mechanism: Mechanism, q: np.ndarray) -> np.ndarray:
+    """Closure residual of the grasp at many configurations, :meth:`Mechanism.closure_residual` of each.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    q : ndarray of shape (n, nq)
+        rad.
+
+    Returns
+    -------
+    ndarray of shape (n, 6)
+        ``-log6(c1Mc2)`` per configuration: translation (m), rotation (rad). All at once by
+        :class:`BatchKinematics`; sample by sample with Pinocchio for an arm model whose joints
+        it does not support.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    try:
+        bk = BatchKinematics(mechanism)
+    except ConfigurationError:
+        data = mechanism.model.createData()
+        cdata = mechanism.constraint.createData()
+        return np.array([mechanism.closure_residual(qi, data, cdata) for qi in q]).reshape(-1, 6)
+    return bk.closure(bk.placements(q), jacobian=False)[0]

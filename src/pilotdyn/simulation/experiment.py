@@ -259,10 +259,9 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
 def _closure_violation(mechanism: Mechanism, Q: np.ndarray) -> tuple:
     """Largest closure violation of the stored samples ``Q`` (n, nq): translation (m), rotation
     (rad), of the residual ``-log6`` of :meth:`Mechanism.closure_residual`, all samples at once."""
-    from ..model.kinematics import batch_kinematics
+    from ..model.kinematics import closure_residuals
 
-    bk = batch_kinematics(mechanism)
-    phi, _ = bk.closure(bk.placements(Q), jacobian=False)
+    phi = closure_residuals(mechanism, Q)
     return (float(np.sqrt(np.max(np.einsum("ni,ni->n", phi[:, :3], phi[:, :3])))),
             float(np.sqrt(np.max(np.einsum("ni,ni->n", phi[:, 3:], phi[:, 3:])))))
 

@@ -8,11 +8,15 @@ CPU time (``time.process_time``, less sensitive to other processes on a shared m
 ``lvi-bias`` (equilibrium preload) on the reconstructed and on the direct motion, and one
 whole noisy case (:func:`pilotdyn.studies.study.run_case` of an ID+KIN row, nothing cached).
 
+Part 1 also times the cases of one grid point run together as one task does
+(:func:`pilotdyn.studies.study.run_cases`: one simulation for all of them), per case.
+
 Part 2: a study of ``--cases`` cases (``table6``; grid ``noise.level`` low/high x
 ``subject.height`` 1.6..2.0 m x ``motion`` direct/kinematic; seeds to make up the count; 30 s
-records) run by ``pilotdyn study`` in a fresh process with ``--workers 1`` and then ``--workers
-2`` (a Dask ``LocalCluster``, one thread per worker, the command's wall time including the
-cluster's start); the speed-up is their ratio. The load average is printed before and after
+records) run by ``pilotdyn study`` in a fresh process with each of ``--workers`` (default
+``1,2``; a Dask ``LocalCluster``, one thread per worker, the command's wall time including the
+cluster's start); the speed-up is the ratio of the 1- and 2-worker wall times. The CPU per case
+is the sum of the rows' ``cpu_time`` over the cases. The load average is printed before and after
 each run: on a machine shared with other work the figures are upper bounds.
 
 ``--write`` rewrites the section of ``docs/performance.md`` headed below (other sections are
@@ -39,6 +43,7 @@ from simulate import machine, write_section  # noqa: E402
 SECTION = "## Studies: the cost of one case, and a study on 1 and 2 workers (bench/study.py)"
 DOC = HERE.parent / "docs" / "performance.md"
 HEIGHTS = [1.6, 1.7, 1.8, 1.9, 2.0]
+POINT_SEEDS = 10
 
 
 def _load() -> str:
@@ -104,6 +109,21 @@ def one_case(runs: int) -> dict:
         w, c, _ = _timed(case, runs)
         rows["one noisy case, ID+KIN (run_case, nothing cached)"] = w
         cpu["one noisy case, ID+KIN (run_case, nothing cached)"] = c
+        # the cases of one grid point of the study below, as a task runs them: simulated once
+        text, _ = study_file(POINT_SEEDS * 20)
+        point = [r for r in st.study_cases(st.parse_study(text, "bench.toml"))
+                 if r["values"]["subject.height"] == HEIGHTS[0]]
+
+        def task():
+            st._CACHE.clear()
+            out = st.run_cases(point)
+            assert all(o["status"] == "ok" for o in out), [o["reason"] for o in out if o["status"] != "ok"]
+            return out
+
+        w, c, _ = _timed(task, max(1, runs // 2))
+        label = (f"per case of one grid point run together (run_cases: {len(point)} cases, {POINT_SEEDS} seeds x "
+                 "2 noise levels x ID/ID+KIN, one simulation)")
+        rows[label], cpu[label] = w / len(point), c / len(point)
     return {"wall": rows, "cpu": cpu, "closure": exp.truth.closure_violation, "reconstruction_error": rec_err}
 
 
@@ -137,40 +157,60 @@ def run_study(text: str, workers: int, folder: Path) -> dict:
 
     df = pd.read_parquet(out)
     return {"workers": workers, "wall": wall, "cases": len(df), "ok": int((df["status"] == "ok").sum()),
-            "case_median": float(df["wall_time"].median()), "load_before": before, "load_after": _load()}
+            "case_median": float(df["wall_time"].median()), "cpu_per_case": float(df["cpu_time"].sum()) / len(df),
+            "load_before": before, "load_after": _load()}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5, help="runs of each stage (median)")
-    ap.add_argument("--cases", type=int, default=1000, help="cases of the study run on 1 and 2 workers")
+    ap.add_argument("--cases", type=int, default=1000, help="cases of the study (default 1000)")
+    ap.add_argument("--workers", default="1,2",
+                    help="worker counts to run the study with, comma-separated (default 1,2: the scaling)")
+    ap.add_argument("--no-stages", action="store_true", help="skip part 1 (the stages of one case)")
     ap.add_argument("--write", action="store_true", help=f"rewrite '{SECTION}' in {DOC}")
     args = ap.parse_args(argv)
+    try:
+        worker_counts = [int(w) for w in args.workers.split(",")]
+    except ValueError:
+        ap.error(f"--workers must be comma-separated integers, got {args.workers!r}")
+    if not worker_counts or min(worker_counts) < 1:
+        ap.error("--workers must list positive integers")
     load0 = _load()
-    one = one_case(args.runs)
+    one = None if args.no_stages else one_case(args.runs)
     text, n = study_file(args.cases)
     with tempfile.TemporaryDirectory() as tmp:
-        runs = [run_study(text, w, Path(tmp)) for w in (1, 2)]
-    speedup = runs[0]["wall"] / runs[1]["wall"]
-    lines = [SECTION, "",
-             f"Part 1: one case, single-threaded (BLAS limited to 1 thread), `table6` (30 s at 200 Hz), median of "
-             f"{args.runs} runs in one process; load average (1/5/15 min) before: {load0}.", "",
-             "| stage | wall (s) | CPU (s) |", "|---|---|---|"]
-    lines += [f"| {k} | {one['wall'][k]:.3f} | {one['cpu'][k]:.3f} |" for k in one["wall"]]
-    lines += ["", f"Closure violation of the simulated truth: {max(one['closure']):.1e}; noise-free reconstruction "
-              f"against the truth: {one['reconstruction_error']:.1e} rad.", "",
-              f"Part 2: a study of {n} cases (`table6`, 30 s records; grid noise.level low/high x subject.height "
-              f"{HEIGHTS[0]}..{HEIGHTS[-1]} m x motion direct/kinematic, {n // 20} seeds), `pilotdyn study "
-              "--workers N` in a fresh process (cluster start included):", "",
-              "| workers | wall time (s) | cases ok | median case (s, on its worker) | load before | load after |",
-              "|---|---|---|---|---|---|"]
-    lines += [f"| {r['workers']} | {r['wall']:.1f} | {r['ok']} of {r['cases']} | {r['case_median']:.3f} | "
-              f"{r['load_before']} | {r['load_after']} |" for r in runs]
-    lines += ["", f"Speed-up from 1 to 2 workers: **{speedup:.2f}x**; 1000 cases at this rate on 2 workers: "
-              f"about {runs[1]['wall'] * 1000 / n:.0f} s.", "", "Machine:", ""]
+        runs = [run_study(text, w, Path(tmp)) for w in worker_counts]
+    lines = [SECTION, ""]
+    if one is not None:
+        lines += [f"Part 1: one case, single-threaded (BLAS limited to 1 thread), `table6` (30 s at 200 Hz), median "
+                  f"of {args.runs} runs in one process; load average (1/5/15 min) before: {load0}.", "",
+                  "| stage | wall (s) | CPU (s) |", "|---|---|---|"]
+        lines += [f"| {k} | {one['wall'][k]:.3f} | {one['cpu'][k]:.3f} |" for k in one["wall"]]
+        lines += ["", f"Closure violation of the simulated truth: {max(one['closure']):.1e}; noise-free "
+                  f"reconstruction against the truth: {one['reconstruction_error']:.1e} rad.", ""]
+    lines += [f"Part 2: a study of {n} cases (`table6`, 30 s records; grid noise.level low/high x subject.height "
+              f"{HEIGHTS[0]}..{HEIGHTS[-1]} m x motion direct/kinematic, {n // 20} seeds: {len(HEIGHTS)} exact "
+              "simulations), `pilotdyn study --workers N` in a fresh process (cluster start included); CPU per "
+              "case is the sum of the cases' `cpu_time` (worker CPU) over the cases:", "",
+              "| workers | wall time (s) | cases ok | CPU per case (s) | median case wall (s, on its worker) | "
+              "load before | load after |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['workers']} | {r['wall']:.1f} | {r['ok']} of {r['cases']} | {r['cpu_per_case']:.3f} | "
+              f"{r['case_median']:.3f} | {r['load_before']} | {r['load_after']} |" for r in runs]
+    by = {r["workers"]: r for r in runs}
+    lines += [""]
+    if 1 in by and 2 in by:
+        lines += [f"Speed-up from 1 to 2 workers (wall): **{by[1]['wall'] / by[2]['wall']:.2f}x**."]
+    for r in runs:
+        lines += [f"{r['workers']} worker(s): 1000 cases at this rate: about {r['wall'] * 1000 / n:.0f} s."]
+    cores = len(os.sched_getaffinity(0))
+    if max(float(x) for x in load0.split(" / ")) > 0.5 * cores:
+        lines += ["", f"The load average before the runs ({load0}) was above half the {cores} cores: other work "
+                  "shared the machine, so the wall times and the speed-up are not the machine's."]
+    lines += ["", "Machine:", ""]
     lines += [f"- {k}: {v}" for k, v in machine().items()]
-    lines += ["", "Reproduce with `python bench/study.py` (`--cases 1000` by default; add `--write` to update this "
-              "section).", ""]
+    lines += ["", "Reproduce with `python bench/study.py` (`--cases 1000 --workers 1,2` by default; add `--write` to "
+              "update this section).", ""]
     text_md = "\n".join(lines)
     print(text_md)
     if args.write:

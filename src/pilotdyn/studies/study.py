@@ -557,12 +557,13 @@ def run_case(row: dict) -> dict:
         by dotted key, per parameter ``LABEL`` (value), ``LABEL.stderr``, ``LABEL.imposed``,
         ``LABEL.error_percent`` and ``LABEL.flags``, ``flags`` (all of them, ``label:flag``),
         ``damping_power.error_percent``, ``condition_number``, ``residual_rms``,
-        ``wall_time`` (s), ``status`` (``ok`` or ``failed``), ``reason`` (one line, empty when
+        ``wall_time`` (s), ``cpu_time`` (s, of the worker process during the case: what the
+        case cost, whatever else runs on the machine), ``status`` (``ok`` or ``failed``), ``reason`` (one line, empty when
         ok) and ``worker`` (host:pid).
     """
     from threadpoolctl import threadpool_limits
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = {k: row[k] for k in ("case_id", "case", "point", "draw", "seed", "motion", "preload", "weights")}
     out["route"] = MOTIONS[row["motion"]]
     for k, v in row["values"].items():
@@ -576,6 +577,7 @@ def run_case(row: dict) -> dict:
         kind = "" if isinstance(exc, PilotdynError) else f"{type(exc).__name__}: "
         out["status"], out["reason"] = "failed", (kind + message)[:300]
     out["wall_time"] = time.perf_counter() - t0
+    out["cpu_time"] = time.process_time() - c0
     out["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return out
 
@@ -615,7 +617,7 @@ def _tasks(todo: list, task_size: int) -> list:
 def _failed_row(row: dict, reason: str) -> dict:
     return {**{k: row[k] for k in ("case_id", "case", "point", "draw", "seed", "motion", "preload", "weights")},
             "route": MOTIONS[row["motion"]], **row["values"], "status": "failed", "reason": reason[:300],
-            "wall_time": float("nan"), "worker": ""}
+            "wall_time": float("nan"), "cpu_time": float("nan"), "worker": ""}
 
 
 # --------------------------------------------------------------------------- results on disk

@@ -757,40 +757,120 @@ def _with_scenario_text(exp: Experiment, meta, report) -> Experiment:
 
 
 def _import_pass(meta, clock_shift: float, estimate_clock: bool):
-    """One import with ``clock_shift`` (s) added to the Xsens time offsets."""
+    """One import with ``clock_shift`` (s) added to the Xsens time offsets.
+
+    The steps of the module docstring, each a function: read the devices
+    (:func:`_read_devices`), check their gaps and build the common time base
+    (:func:`_check_devices`, :func:`_common_time_base`), resample (:func:`_resample`), map
+    the frames (:func:`_global_frame`, :func:`_channels`), find the static interval and the
+    heading (:func:`_static_interval`, :func:`_heading`), remove the gyroscope bias
+    (:func:`_remove_gyro_bias`), align the mountings (:func:`_static_mounting`,
+    :func:`_kinematic_refinement`), zero the collective (:func:`_zero_collective`) and
+    integrate the positions (:func:`_positions`). With ``estimate_clock`` the pass stops after
+    the bias and returns ``(None, report)`` with ``report.clock`` the measured lag.
+    """
     report = ImportReport(metadata=str(meta.path))
     body = _body_model(meta)
+    devices, records = _read_devices(meta, clock_shift)
+    checks = _check_devices(meta, devices, records, report)
+    base = _common_time_base(meta, devices, checks, report)
+    resampled = {key: _resample(dev, *checks[key], base.grid, base.rate) for key, dev in devices.items()}
+    gframe = _global_frame(meta, records)
+    report.global_frame = gframe
+    ch = _channels(meta, resampled)
 
-    # 1. read every device
+    mech = body.build_mechanism()
+    meta_mounts = [ImuMount(name, meta.sensors[name]["segment"], meta.sensors[name]["offset"],
+                            np.radians(meta.sensors[name]["rotation_deg"])) for name in IMUS]
+    data = mech.model.createData()
+    pin.forwardKinematics(mech.model, data, mech.q0())
+    W_R_seg = {m.name: data.oMi[mech.body_joints[m.segment]].rotation.copy() for m in meta_mounts}
+    static = _static_interval(meta, base, ch, report)
+    heading = _heading(meta, gframe, static, ch, meta_mounts, W_R_seg, report)
+    R_WS = _world_orientations(gframe, heading, ch.R_GS)
+    _remove_gyro_bias(meta, static, ch, report)
+    if estimate_clock:
+        report.clock = _estimate_clock(ch.gyro, ch.collective_raw, base.time, base.rate, static, meta)
+        return None, report
+
+    mounts = _static_mounting(meta, static, ch, R_WS, meta_mounts, W_R_seg, report)
+    if meta.alignment["mounting"] == "kinematic" and static is not None:
+        mounts, R_WS = _kinematic_refinement(meta, mech, mounts, meta_mounts, gframe, static, ch, base,
+                                             W_R_seg, R_WS, report)
+    if meta.alignment["mounting"] != "metadata" and static is None:
+        report.notes.append("no static interval: the metadata mountings are used as they are")
+    report.notes.append("sensor offsets are taken from the metadata: a static interval does not "
+                        "observe them")
+    collective = _zero_collective(meta, static, ch, report)
+    seat_pos, imus = _positions(meta, mech, mounts, ch, R_WS, base.rate)
+    time = base.time
+    text = _scenario_text(meta, float(time[-1]), float(base.rate), mounts, report)
+    exp = Experiment(time=time, seat_position=seat_pos, seat_acceleration=ch.seat_acc,
+                     collective_angle=collective, imus=imus, mounts=tuple(mounts), source="xsens",
+                     scenario=text, truth=None, noise={}, alignment=_alignment_sigmas(report))
+    return exp, report
+
+
+@dataclass(frozen=True)
+class _TimeBase:
+    """The common uniform time base: ``grid`` (n,) s on the reference clock, ``rate`` Hz,
+    ``start`` s (``grid[0]``); ``time`` is ``grid - start`` (from 0, as in the file)."""
+
+    grid: np.ndarray
+    rate: float
+    start: float
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.grid - self.start
+
+
+@dataclass
+class _Channels:
+    """The channels on the common time base, before the frames are mapped to the world.
+
+    ``sf``, ``gyro`` (n, 3) per sensor (m/s^2, rad/s, sensor axes; the bias is removed from
+    ``gyro`` in place), ``R_GS`` (n, 3, 3) per sensor (sensor to Xsens global),
+    ``seat_acc`` (n, 3) m/s^2 world axes, ``collective_raw`` (n,) rad before its zero.
+    """
+
+    sf: dict
+    gyro: dict
+    R_GS: dict
+    seat_acc: np.ndarray
+    collective_raw: np.ndarray
+
+
+def _read_devices(meta: _Metadata, clock_shift: float) -> tuple[dict, dict]:
+    """Step 1: every device on the reference clock (its ``time_offset`` added; the Xsens files
+    also ``clock_shift``), and the two Xsens records."""
     devices, records = {}, {}
     for name in IMUS:
         devices[name], records[name] = _load_xsens(name, meta.sensors[name])
         devices[name].time = devices[name].time + clock_shift
-    seat_names = SEAT_COLUMNS
-    csv_cache = {}
-
-    def csv(path, cols):
-        key = (path, tuple(sorted(cols)))
-        if key not in csv_cache:
-            csv_cache[key] = read_cockpit_csv(path, cols)
-        return csv_cache[key]
-
     # seat: x, y, z columns, each optional but at least one
     seat_path = meta.seat["path"]
     header_cols = _csv_columns(seat_path)
-    present = [c for c in seat_names if c in header_cols]
+    present = [c for c in SEAT_COLUMNS if c in header_cols]
     if not present:
         raise MeasuredDataError(f"CSV file '{seat_path}' has none of the columns "
-                                f"{', '.join(seat_names)}.")
-    t, vals, lines = csv(seat_path, {c: "acceleration" for c in present})
-    seat_local = np.column_stack([vals[c] if c in vals else np.zeros_like(t) for c in seat_names])
+                                f"{', '.join(SEAT_COLUMNS)}.")
+    t, vals, lines = read_cockpit_csv(seat_path, {c: "acceleration" for c in present})
+    seat_local = np.column_stack([vals[c] if c in vals else np.zeros_like(t) for c in SEAT_COLUMNS])
     devices["seat"] = _Device("CSV file", seat_path, t + meta.seat["time_offset"], seat_local, lines)
     coll_path = meta.collective["path"]
-    t, vals, lines = csv(coll_path, {COLLECTIVE_COLUMN: "angle"})
+    t, vals, lines = read_cockpit_csv(coll_path, {COLLECTIVE_COLUMN: "angle"})
     devices["collective"] = _Device("CSV file", coll_path, t + meta.collective["time_offset"],
                                     vals[COLLECTIVE_COLUMN][:, None], lines)
+    return devices, records
 
-    # 2. gaps, common span and rate
+
+def _check_devices(meta: _Metadata, devices: dict, records: dict, report: ImportReport) -> dict:
+    """Step 2a: each device's valid rows and nominal step, ``{key: (ok, nominal)}``.
+
+    Its gaps go to ``dev.gaps`` and, with its rate, offset and span, to ``report.devices``;
+    raises on a gap longer than ``max_gap`` or Xsens spans that disagree.
+    """
     checks = {}
     for key, dev in devices.items():
         ok, gaps, nominal = _check_gaps(dev, meta.max_gap)
@@ -801,6 +881,13 @@ def _import_pass(meta, clock_shift: float, estimate_clock: bool):
                                "span": [float(dev.time[ok][0]), float(dev.time[ok][-1])],
                                "gaps": gaps}
     _check_imu_spans(devices, records, checks)
+    return checks
+
+
+def _common_time_base(meta: _Metadata, devices: dict, checks: dict, report: ImportReport) -> _TimeBase:
+    """Step 2b: the uniform time base over the span every device covers, at the metadata's
+    ``sample_rate`` (default: the upper-arm sensor's); the samples inside a bridged gap are
+    flagged in ``report.interpolated``. Raises when the files overlap on fewer than 10 samples."""
     # default rate: the upper-arm sensor's, rounded (a median of float steps is not exact)
     rate = meta.sample_rate or float(f"{report.devices['upper_arm']['rate_hz']:.6g}")
     start = max(float(dev.time[checks[k][0]][0]) for k, dev in devices.items())
@@ -824,14 +911,12 @@ def _import_pass(meta, clock_shift: float, estimate_clock: bool):
     report.interpolated = interpolated
     if interpolated.any():
         report.notes.append(f"{int(interpolated.sum())} samples interpolated across short gaps")
+    return _TimeBase(grid=grid, rate=rate, start=start)
 
-    # 3. resample
-    res = {}
-    for key, dev in devices.items():
-        ok, nominal = checks[key]
-        res[key] = _resample(dev, ok, nominal, grid, rate)
 
-    # 4. frames
+def _global_frame(meta: _Metadata, records: dict) -> str:
+    """Step 4a: the Xsens global frame (ENU, NWU or NED) of the headers and ``frame.global``;
+    raises when they contradict each other or neither names it."""
     header_frames = {name: records[name].coordinate_system for name in IMUS}
     given = meta.frame.get("global")
     frames = set()
@@ -850,75 +935,103 @@ def _import_pass(meta, clock_shift: float, estimate_clock: bool):
     if len(frames) > 1:
         raise MeasuredDataError(f"metadata '{meta.path}': the two Xsens files use different global "
                                 f"frames ({', '.join(sorted(frames))}).")
-    gframe = frames.pop()
-    report.global_frame = gframe
-    sf = {name: res[name][0][:, :3] for name in IMUS}
-    gyro = {name: res[name][0][:, 3:] for name in IMUS}
-    R_GS = {name: Rotation.from_quat(res[name][1][:, [1, 2, 3, 0]]).as_matrix() for name in IMUS}
-    axes = meta.seat["axes"]
+    return frames.pop()
+
+
+def _channels(meta: _Metadata, resampled: dict) -> _Channels:
+    """Step 4b: the resampled devices as channels: the seat's axes mapped to the world
+    (``seat.axes``, gravity removed if asked), the collective signed (``collective.sign``)."""
     A = np.zeros((3, 3))
-    for j, ax in enumerate(axes):
+    for j, ax in enumerate(meta.seat["axes"]):
         A["xyz".index(ax[-1]), j] = -1.0 if ax.startswith("-") else 1.0
-    seat_acc = res["seat"][0] @ A.T
+    seat_acc = resampled["seat"][0] @ A.T
     if meta.seat["remove_gravity"]:
         seat_acc[:, 2] -= meta.gravity
-    coll_raw = meta.collective["sign"] * res["collective"][0][:, 0]
+    return _Channels(sf={name: resampled[name][0][:, :3] for name in IMUS},
+                     gyro={name: resampled[name][0][:, 3:] for name in IMUS},
+                     R_GS={name: Rotation.from_quat(resampled[name][1][:, [1, 2, 3, 0]]).as_matrix()
+                           for name in IMUS},
+                     seat_acc=seat_acc, collective_raw=meta.collective["sign"] * resampled["collective"][0][:, 0])
 
-    # 5. static interval, heading and mounting
-    g = meta.gravity
-    mech = body.build_mechanism()
-    meta_mounts = [ImuMount(name, meta.sensors[name]["segment"], meta.sensors[name]["offset"],
-                            np.radians(meta.sensors[name]["rotation_deg"])) for name in IMUS]
-    model = mech.model
-    data = model.createData()
-    pin.forwardKinematics(model, data, mech.q0())
-    W_R_seg = {m.name: data.oMi[mech.body_joints[m.segment]].rotation.copy() for m in meta_mounts}
+
+def _static_interval(meta: _Metadata, base: _TimeBase, ch: _Channels, report: ImportReport):
+    """Step 5a: the static interval ``(i0, i1)`` of the common samples (given as ``[t0, t1]``,
+    detected with ``"auto"``) or None; raises when a given one holds fewer than 2 samples."""
     static_opt = meta.alignment["static"]
     static = None
     if isinstance(static_opt, list):
-        i0 = int(np.searchsorted(grid - start, static_opt[0] - 1e-9))
-        i1 = int(np.searchsorted(grid - start, static_opt[1] + 1e-9))
+        i0 = int(np.searchsorted(base.grid - base.start, static_opt[0] - 1e-9))
+        i1 = int(np.searchsorted(base.grid - base.start, static_opt[1] + 1e-9))
         if i1 - i0 < 2:
             raise MetadataError(f"metadata '{meta.path}': field alignment.static {static_opt} holds "
                                 f"fewer than 2 samples of the common time base.")
         static = (i0, i1)
     elif static_opt == "auto":
-        static = _find_static(sf, gyro, seat_acc, g, rate, meta.alignment)
+        static = _find_static(ch.sf, ch.gyro, ch.seat_acc, meta.gravity, base.rate, meta.alignment)
     if static is not None:
-        report.static_interval = (float(grid[static[0]] - start), float(grid[static[1] - 1] - start))
-    heading = meta.frame.get("heading_deg", "estimate")
+        report.static_interval = (float(base.grid[static[0]] - base.start),
+                                  float(base.grid[static[1] - 1] - base.start))
+    return static
+
+
+def _fit_heading(mounts, gframe: str, static, ch: _Channels, W_R_seg: dict) -> float:
+    """deg, the heading that best maps the sensors' mean orientation at rest onto the
+    mountings' (the yaw of ``sum (C R_GS) (R_seg R_mount)^T``)."""
     C = GLOBAL_FRAMES[gframe]
+    H = np.zeros((3, 3))
+    for m in mounts:
+        Rbar, _ = _mean_rotation(ch.R_GS[m.name][static[0]:static[1]])
+        H += (C @ Rbar) @ (W_R_seg[m.name] @ m.rotation_matrix).T
+    return math.degrees(math.atan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1]))
+
+
+def _heading(meta: _Metadata, gframe: str, static, ch: _Channels, meta_mounts, W_R_seg: dict,
+             report: ImportReport) -> float:
+    """Step 5b: deg, the heading given (``frame.heading_deg``) or fitted to the metadata
+    mountings at the static interval; raises when it is to be estimated without one."""
+    heading = meta.frame.get("heading_deg", "estimate")
     if heading == "estimate":
         if static is None:
             raise MetadataError(f"metadata '{meta.path}': field frame.heading_deg = 'estimate' needs a "
                                 f"static interval and none was found; give the heading in degrees or "
                                 f"alignment.static = [t0, t1].")
-        H = np.zeros((3, 3))
-        for m in meta_mounts:
-            Rbar, _ = _mean_rotation(R_GS[m.name][static[0]:static[1]])
-            H += (C @ Rbar) @ (W_R_seg[m.name] @ m.rotation_matrix).T
-        heading = math.degrees(math.atan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1]))
+        heading = _fit_heading(meta_mounts, gframe, static, ch, W_R_seg)
         report.heading_estimated = True
         report.notes.append("heading fitted to the metadata mountings at the static interval: a yaw "
                             "error common to both approximate mountings goes into the heading")
     report.heading_deg = float(heading)
+    return heading
+
+
+def _world_orientations(gframe: str, heading: float, R_GS: dict) -> dict:
+    """Each sensor's orientation (n, 3, 3) sensor to world: ``R_WS = R_WG R_GS``."""
     R_WG = global_to_world(gframe, heading)
-    R_WS = {name: np.einsum("ij,njk->nik", R_WG, R_GS[name]) for name in IMUS}
+    return {name: np.einsum("ij,njk->nik", R_WG, R_GS[name]) for name in IMUS}
 
-    if static is not None and meta.alignment["gyro_bias"] == "static":
-        # the gyroscopes' bias is their mean at rest (what a fusion filter does when still)
-        for name in IMUS:
-            bias = gyro[name][static[0]:static[1]].mean(axis=0)
-            # its standard error: the spread at rest over the samples' count
-            report.gyro_noise[name] = gyro[name][static[0]:static[1]].std(axis=0).tolist()
-            report.gyro_bias_stderr[name] = (np.asarray(report.gyro_noise[name])
-                                             / math.sqrt(static[1] - static[0])).tolist()
-            gyro[name] = gyro[name] - bias
-            report.gyro_bias[name] = bias.tolist()
-    if estimate_clock:
-        report.clock = _estimate_clock(gyro, coll_raw, grid - start, rate, static, meta)
-        return None, report
 
+def _remove_gyro_bias(meta: _Metadata, static, ch: _Channels, report: ImportReport) -> None:
+    """Step 5c: the gyroscopes' mean at rest removed (``alignment.gyro_bias = "static"``), with
+    its standard error and the noise at rest in the report."""
+    if static is None or meta.alignment["gyro_bias"] != "static":
+        return
+    gyro = ch.gyro
+    # the gyroscopes' bias is their mean at rest (what a fusion filter does when still)
+    for name in IMUS:
+        bias = gyro[name][static[0]:static[1]].mean(axis=0)
+        # its standard error: the spread at rest over the samples' count
+        report.gyro_noise[name] = gyro[name][static[0]:static[1]].std(axis=0).tolist()
+        report.gyro_bias_stderr[name] = (np.asarray(report.gyro_noise[name])
+                                         / math.sqrt(static[1] - static[0])).tolist()
+        gyro[name] = gyro[name] - bias
+        report.gyro_bias[name] = bias.tolist()
+
+
+def _static_mounting(meta: _Metadata, static, ch: _Channels, R_WS: dict, meta_mounts, W_R_seg: dict,
+                     report: ImportReport) -> list:
+    """Step 5d: each sensor's mounting from its mean orientation at rest (``mounting`` static or
+    kinematic, with a static interval), else the metadata's; ``report.alignment`` says which,
+    the change and the uncertainty (statistical and accelerometer-tilt disagreement)."""
+    g = meta.gravity
     mounts = []
     for m in meta_mounts:
         entry = {"metadata_rotation_deg": np.degrees(m.rotation).tolist()}
@@ -930,7 +1043,7 @@ def _import_pass(meta, clock_shift: float, estimate_clock: bool):
             rotvec = Rotation.from_matrix(M).as_rotvec()
             stat = spread / math.sqrt(static[1] - static[0])
             if g > 0:
-                fbar = sf[m.name][sl].mean(axis=0)
+                fbar = ch.sf[m.name][sl].mean(axis=0)
                 up_pred = Rbar.T @ np.array([0.0, 0.0, 1.0])
                 tilt = _angle(fbar, up_pred)
             else:
@@ -949,28 +1062,31 @@ def _import_pass(meta, clock_shift: float, estimate_clock: bool):
         entry["change_deg"] = math.degrees(change)
         report.alignment[m.name] = entry
         mounts.append(mount)
-    if meta.alignment["mounting"] == "kinematic" and static is not None:
-        mounts = _kinematic_mounting(mech, mounts, meta_mounts, gyro, sf, coll_raw, grid - start, rate,
-                                     static, W_R_seg, report)
-        if report.heading_estimated:
-            # the heading again, now from the refined mountings (each sensor's own yaw is known)
-            H = np.zeros((3, 3))
-            for m in mounts:
-                Rbar, _ = _mean_rotation(R_GS[m.name][static[0]:static[1]])
-                H += (C @ Rbar) @ (W_R_seg[m.name] @ m.rotation_matrix).T
-            heading = math.degrees(math.atan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1]))
-            report.heading_deg = float(heading)
-            R_WG = global_to_world(gframe, heading)
-            R_WS = {name: np.einsum("ij,njk->nik", R_WG, R_GS[name]) for name in IMUS}
-            report.notes.append("heading fitted again with the kinematic mountings")
-    if meta.alignment["mounting"] != "metadata" and static is None:
-        report.notes.append("no static interval: the metadata mountings are used as they are")
-    report.notes.append("sensor offsets are taken from the metadata: a static interval does not "
-                        "observe them")
+    return mounts
 
+
+def _kinematic_refinement(meta: _Metadata, mech, mounts, meta_mounts, gframe: str, static, ch: _Channels,
+                          base: _TimeBase, W_R_seg: dict, R_WS: dict, report: ImportReport):
+    """Step 5e (``mounting = "kinematic"``): the static mountings refined with the gyroscopes
+    and the collective (:func:`_kinematic_mounting`); an estimated heading is fitted again to
+    them. Returns the mountings and the sensors' world orientations."""
+    mounts = _kinematic_mounting(mech, mounts, meta_mounts, ch.gyro, ch.sf, ch.collective_raw, base.time,
+                                 base.rate, static, W_R_seg, report)
+    if report.heading_estimated:
+        # the heading again, now from the refined mountings (each sensor's own yaw is known)
+        heading = _fit_heading(mounts, gframe, static, ch, W_R_seg)
+        report.heading_deg = float(heading)
+        R_WS = _world_orientations(gframe, heading, ch.R_GS)
+        report.notes.append("heading fitted again with the kinematic mountings")
+    return mounts, R_WS
+
+
+def _zero_collective(meta: _Metadata, static, ch: _Channels, report: ImportReport) -> np.ndarray:
+    """Step 5f: rad, the collective angle less its zero (``collective.zero``: "static" = mean
+    over the static interval, where q = 0 as the mounting estimate assumes; "auto" = the same
+    when there is a static interval, else nothing; or a number); its noise at rest reported."""
     zero = meta.collective["zero"]
-    # collective.zero: "static" = mean over the static interval (q = 0 there, as the mounting
-    # estimate assumes); "auto" = the same when a static interval is used, else nothing
+    coll_raw = ch.collective_raw
     if zero == "static" or (zero == "auto" and static is not None):
         if static is None:
             raise MetadataError(f"metadata '{meta.path}': field collective.zero = 'static' needs a "
@@ -987,29 +1103,29 @@ def _import_pass(meta, clock_shift: float, estimate_clock: bool):
     collective = coll_raw - zero_value
     if static is not None:
         report.collective_noise = float(np.std(collective[static[0]:static[1]]))
+    return collective
 
-    # 6. positions: seat and sensors relative to it, double integration with drift removed
-    gvec = np.array([0.0, 0.0, -g])
-    seat_pos = integrate_position(seat_acc, rate, meta.highpass_hz)
+
+def _positions(meta: _Metadata, mech, mounts, ch: _Channels, R_WS: dict, rate: float):
+    """Step 6: seat position (n, 3) m from 0, and each sensor's channels, its position the seat's
+    plus its initial place plus the double integral of its acceleration relative to the seat
+    (world axes, gravity removed, drift removed by :func:`integrate_position`)."""
+    gvec = np.array([0.0, 0.0, -meta.gravity])
+    seat_pos = integrate_position(ch.seat_acc, rate, meta.highpass_hz)
     seat_pos -= seat_pos[0]
     frame_ids = add_imu_frames(mech, mounts)
-    data = model.createData()
-    pin.forwardKinematics(model, data, mech.q0())
-    pin.updateFramePlacements(model, data)
+    data = mech.model.createData()
+    pin.forwardKinematics(mech.model, data, mech.q0())
+    pin.updateFramePlacements(mech.model, data)
     imus = {}
     for m in mounts:
         rel0 = data.oMf[frame_ids[m.name]].translation.copy()
-        acc_rel = np.einsum("nij,nj->ni", R_WS[m.name], sf[m.name]) + gvec - seat_acc
+        acc_rel = np.einsum("nij,nj->ni", R_WS[m.name], ch.sf[m.name]) + gvec - ch.seat_acc
         rel = integrate_position(acc_rel, rate, meta.highpass_hz)
         imus[m.name] = ImuChannels(position=seat_pos + rel0 + rel,
                                    orientation=quaternion_wxyz(R_WS[m.name]),
-                                   specific_force=sf[m.name], angular_velocity=gyro[m.name])
-    time = grid - start
-    text = _scenario_text(meta, float(time[-1]), float(rate), mounts, report)
-    exp = Experiment(time=time, seat_position=seat_pos, seat_acceleration=seat_acc,
-                     collective_angle=collective, imus=imus, mounts=tuple(mounts), source="xsens",
-                     scenario=text, truth=None, noise={}, alignment=_alignment_sigmas(report))
-    return exp, report
+                                   specific_force=ch.sf[m.name], angular_velocity=ch.gyro[m.name])
+    return seat_pos, imus
 
 
 def _alignment_sigmas(report: "ImportReport") -> dict:

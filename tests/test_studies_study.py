@@ -271,8 +271,8 @@ def test_cases_of_one_simulation_share_it_and_batch_into_tasks(monkeypatch):
     for row, b in zip(point[::3], batched[::3]):
         alone = run_case(row)
         assert b["status"] == alone["status"] == "ok"
-        assert {k: v for k, v in b.items() if k not in ("wall_time",)} == \
-            {k: v for k, v in alone.items() if k not in ("wall_time",)}
+        assert {k: v for k, v in b.items() if k not in ("wall_time", "cpu_time")} == \
+            {k: v for k, v in alone.items() if k not in ("wall_time", "cpu_time")}
 
 
 def test_a_case_simulates_the_true_body_of_its_model_error():

@@ -286,3 +286,51 @@ def test_a_case_simulates_the_true_body_of_its_model_error():
     # a forearm 30 % lighter than the model: the estimates absorb the wrong inertia (main before
     # this test ignored [model_error] in studies: 0 % errors, an inverse crime)
     assert max(abs(wrong[f"{j}.error_percent"]) for j in ("wrist.k", "elbow.k", "shoulder.k")) > 1.0
+
+
+def test_a_case_identifies_one_law_from_several_records(tmp_path, capsys):
+    """[[records]]: each case simulates the postures, identifies the shared k, r by the impedance
+    stack (as identify A.h5 B.h5 ...); four postures determine the orthotropic law that one
+    posture cannot (tests/test_estimation_records.py, the same postures)."""
+    from pilotdyn.io.scenario import load_preset
+
+    h = np.asarray(load_preset("table12-xyz").model.cockpit.collective.hinge, dtype=float)
+    up, aft = (h + [0, 0, 0.06]).tolist(), (h + [-0.06, 0, 0]).tolist()
+    text = f"""
+base = "table12-xyz"
+law = "lvo-bias"
+seeds = 1
+motion = ["truth"]
+[set]
+duration = 6.0
+[[records]]
+"excitation.seed" = 10
+[[records]]
+"excitation.seed" = 11
+"cockpit.collective.elevation_deg" = 50.0
+[[records]]
+"excitation.seed" = 12
+"cockpit.collective.hinge" = {up}
+[[records]]
+"excitation.seed" = 13
+"cockpit.collective.hinge" = {aft}
+"""
+    rows = study_cases(parse_study(text, "s.toml"))
+    assert len(rows) == 1 and len(rows[0]["records"]) == 4
+    out = run_case(rows[0])
+    assert out["status"] == "ok", out["reason"]
+    assert out["records"] == 4 and np.isfinite(out["reduced_chi2"])
+    errors = {k: v for k, v in out.items() if k.endswith(".error_percent") and v is not None}
+    assert len(errors) == 12 and not any(".m0" in k for k in errors)       # k, r shared; preloads per record
+    assert max(abs(v) for v in errors.values()) < 3.0, errors
+    one = run_case(study_cases(parse_study(text.split("[[records]]")[0] + "[[records]]\n\"excitation.seed\" = 10\n",
+                                           "s.toml"))[0])
+    assert one["status"] == "ok" and "undetermined_combination" in " ".join(
+        str(v) for k, v in one.items() if k.endswith(".flags"))
+    # the ids of a study without records do not change; a bad records table is refused before any case
+    assert rows[0]["case_id"] != study_cases(parse_study(text.split("[[records]]")[0], "s.toml"))[0]["case_id"]
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('law = "lvo-bias"', 'law = "lvo-bias"\npreload = "free"'))
+    assert main(["study", str(bad), "-o", str(tmp_path / "r.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert "records" in err and "preload" in err and "Traceback" not in err

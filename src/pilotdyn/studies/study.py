@@ -79,6 +79,10 @@ class Study:
         Subjects drawn per grid point (0: no draws) and the seed of their generator.
     text : str
         The study file's text.
+    records : tuple of dict
+        ``[[records]]``: per record, dotted key -> value applied on top of the case's scenario;
+        a case then identifies one law from all of them, as ``pilotdyn identify A.h5 B.h5 ...``
+        (:func:`pilotdyn.estimation.records.identify_records`). Empty: one record per case.
     """
 
     name: str
@@ -98,6 +102,7 @@ class Study:
     draw_count: int
     draw_seed: int
     text: str
+    records: tuple = ()
 
 
 # --------------------------------------------------------------------------- parsing
@@ -141,6 +146,13 @@ def _seeds(value) -> list:
     return value
 
 
+def _records(value) -> tuple:
+    """``[[records]]``: a non-empty list of tables of dotted scenario keys, one per record."""
+    if not isinstance(value, list) or not value or not all(isinstance(r, dict) and r for r in value):
+        raise Mismatch
+    return tuple(_flatten(r) for r in value)
+
+
 def _fields() -> dict:
     """The study file's top-level keys (``docs/study.md``)."""
     from ..model.laws import LAW_KINDS
@@ -152,7 +164,9 @@ def _fields() -> dict:
             "motion": Field(_options(*MOTIONS), ("kinematic",)),
             "preload": Field(_options("equilibrium", "free"), ("equilibrium",)),
             "weights": Field(_options("inverse-variance", "equal"), ("inverse-variance",)),
-            "rate_crossover_hz": Field(NUMBER, 0.05, positive=True, below=100.0, unit="Hz")}
+            "rate_crossover_hz": Field(NUMBER, 0.05, positive=True, below=100.0, unit="Hz"),
+            "records": Field(Kind("tables of scenario keys, one per record ([[records]] with e.g. "
+                                  "\"cockpit.collective.elevation_deg\" = 25)", _records), ())}
 
 
 def _check_draw(where: str, key: str, spec) -> dict:
@@ -254,6 +268,15 @@ def parse_study(text: str, source: str = "<string>", base_dir=None) -> Study:
         both = sorted(set(a) & set(b))
         if both:
             raise StudyError(f"{where}: {both[0]!r} is in both [{na}] and [{nb}]; keep one")
+    records = top["records"]
+    if records and top["law"].removesuffix("-bias") not in ("lvi", "lvo"):
+        raise StudyError(f"{where}: records: several records are combined for the linear laws lvi, lvo (with or "
+                         f"without -bias), not {top['law']}")
+    if records and "free" in top["preload"]:
+        raise StudyError(f"{where}: records: each record gets its own equilibrium preload; preload = \"free\" "
+                         f"does not apply")
+    if any("noise.seed" in r for r in records):
+        raise StudyError(f"{where}: records: noise.seed is set by the study's seeds, not by a key")
     noise_keys = [k for k in list(grid) + list(draws) if k == "noise.seed"]
     if noise_keys or "noise.seed" in fixed:
         raise StudyError(f"{where}: noise.seed is set by the study's seeds, not by a key")
@@ -261,7 +284,7 @@ def parse_study(text: str, source: str = "<string>", base_dir=None) -> Study:
                   base_text=base_text, base_source=base_source, base_dir=base_folder, law=top["law"],
                   seeds=tuple(seeds), motion=top["motion"], preload=top["preload"], weights=top["weights"],
                   rate_crossover_hz=top["rate_crossover_hz"], fixed=fixed, grid=grid, draws=draws,
-                  draw_count=int(count or 0), draw_seed=int(draw_seed), text=text)
+                  draw_count=int(count or 0), draw_seed=int(draw_seed), text=text, records=tuple(records))
     study_cases(study)          # builds every scenario: errors now, before any case runs
     return study
 
@@ -342,6 +365,8 @@ def _resolve_percentiles(values: dict, sex: str, where: str) -> dict:
 
 def _case_id(row: dict) -> str:
     key = {k: row[k] for k in ("scenario", "law", "seed", "motion", "preload", "weights", "rate_crossover_hz")}
+    if row.get("records"):                 # absent for one record: the ids of such studies are unchanged
+        key["records"] = row["records"]
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:20]
 
 
@@ -361,7 +386,8 @@ def study_cases(study: Study) -> list[dict]:
         Per case: ``case`` (index), ``case_id`` (hash of what defines the case), ``point``,
         ``draw`` (-1 without draws), ``seed``, ``motion``, ``preload``, ``weights``,
         ``rate_crossover_hz``, ``law``, ``values`` (grid and drawn values by dotted key),
-        ``scenario`` (the full scenario TOML text) and ``source``.
+        ``scenario`` (the full scenario TOML text) and ``source``; with ``[[records]]``,
+        ``records``: the full scenario text of each record.
 
     Raises
     ------
@@ -395,6 +421,14 @@ def study_cases(study: Study) -> list[dict]:
             text = scenario.text
             if text not in built:
                 built[text] = scenario
+            record_texts = []
+            for ir, record in enumerate(study.records):
+                try:
+                    record_texts.append(override_scenario(study.base_text, {**overrides, **record},
+                                                          f"{study.source}: point {label}, record {ir + 1}",
+                                                          study.base_dir).text)
+                except PilotdynError as exc:
+                    raise StudyError(str(exc)) from None
             values = dict(values_point)
             if drawn is not None:
                 values.update(drawn)
@@ -404,6 +438,8 @@ def study_cases(study: Study) -> list[dict]:
                            "seed": int(seed), "motion": motion, "preload": preload, "weights": weights,
                            "rate_crossover_hz": study.rate_crossover_hz, "law": study.law,
                            "values": values, "scenario": text, "source": f"{study.source}: point {label}"}
+                    if record_texts:
+                        row["records"] = record_texts
                     row["case_id"] = _case_id(row)
                     rows.append(row)
     return rows
@@ -417,7 +453,7 @@ def _base_sex(study: Study) -> str:
 # --------------------------------------------------------------------------- one case (worker side)
 
 _CACHE: dict = {}
-_CACHE_SIZE = 4
+_CACHE_SIZE = 8
 
 
 def _cached(kind: str, key, make):
@@ -478,29 +514,27 @@ def _exact(row: dict):
     return scenario, mech, _cached("exact", simulation_key(text), exact)
 
 
-def _identify(row: dict) -> dict:
+def _record_seed(seed: int, record: int) -> int:
+    """Noise seed of record ``record`` of a case of seed ``seed``: the seed itself for the first,
+    then an independent one drawn from ``(seed, record)`` (channel noise streams are named by
+    seed and channel only, so equal seeds would give the records the same noise pattern)."""
+    return int(seed) if record == 0 else int(np.random.SeedSequence([int(seed), record]).generate_state(1)[0])
+
+
+def _record_motion(row: dict, text: str, source: str, seed: int):
+    """One record of a case: its scenario, nominal mechanism, exact and noisy experiments, and
+    the motion of the case's route (memoised per worker)."""
     from ..estimation.direct import direct_motion
-    from ..estimation.identification import (
-        FLAG_ABBREVIATIONS,
-        identify_equilibrium_preload,
-        identify_power_balance,
-    )
-    from ..estimation.reconstruction import (
-        ReconstructionWeights,
-        integrate_rates,
-        motion_from_truth,
-        reconstruct,
-    )
+    from ..estimation.reconstruction import ReconstructionWeights, integrate_rates, motion_from_truth, reconstruct
     from ..simulation.measurement import apply_measurement_noise
     from ..simulation.noise import resolve_noise_level
     from .noise_study import noise_weights
 
-    text = row["scenario"]
-    scenario, mech, exp = _exact(row)
+    scenario, mech, exp = _exact({"scenario": text, "source": source})
     noise = scenario.test.noise
     level = noise.level
-    noisy = _cached("noisy", (text, row["seed"]), lambda: apply_measurement_noise(
-        exp, level, row["seed"], noise.cutoff, noise.channels))
+    noisy = _cached("noisy", (text, seed), lambda: apply_measurement_noise(
+        exp, level, seed, noise.cutoff, noise.channels))
     g = noisy.gravity                                  # the record's own, never the truth's
     motion = row["motion"]
     if motion == "direct":
@@ -514,12 +548,35 @@ def _identify(row: dict) -> dict:
             else:
                 w = noise_weights(noisy, level) if resolve_noise_level(level) > 0 else ReconstructionWeights()
             return reconstruct(mech, noisy, weights=w, gravity=g, progress=False)
-        kin = _cached("kinematic", (text, row["seed"], row["weights"]), kinematic)
+        kin = _cached("kinematic", (text, seed, row["weights"]), kinematic)
         if motion == "kinematic+rates":
             kin = integrate_rates(mech, kin, row["rate_crossover_hz"])
-    estimate = identify_equilibrium_preload if row["preload"] == "equilibrium" else identify_power_balance
-    result = estimate(mech, kin, row["law"], g).to_dict(exp.truth.law)
-    out = {"condition_number": result["condition_number"], "residual_rms": result["residual_rms"]}
+    return mech, exp, noisy, kin
+
+
+def _identify(row: dict) -> dict:
+    from ..estimation.identification import (
+        FLAG_ABBREVIATIONS,
+        identify_equilibrium_preload,
+        identify_power_balance,
+    )
+
+    if row.get("records"):
+        from ..estimation.records import identify_records
+
+        parts = [_record_motion(row, text, f"{row['source']}, record {i + 1}", _record_seed(row["seed"], i))
+                 for i, text in enumerate(row["records"])]
+        mechs = [p[0] for p in parts]
+        g = parts[0][2].gravity
+        ident = identify_records(mechs, [p[3] for p in parts], row["law"], g)
+        result = ident.to_dict(imposed=[p[1].truth.law for p in parts], mechanisms=mechs, gravity=g)
+        out = {"condition_number": result["condition_number"], "reduced_chi2": result["reduced_chi2"],
+               "records_consistent": result["records_consistent"], "records": len(parts)}
+    else:
+        mech, exp, noisy, kin = _record_motion(row, row["scenario"], row["source"], row["seed"])
+        estimate = identify_equilibrium_preload if row["preload"] == "equilibrium" else identify_power_balance
+        result = estimate(mech, kin, row["law"], noisy.gravity).to_dict(exp.truth.law)
+        out = {"condition_number": result["condition_number"], "residual_rms": result["residual_rms"]}
     flags = []
     for p in result["parameters"]:
         label = f"{p['joint']}.{p['name']}" + ("" if p["coordinate"] == "all" else f"_{p['coordinate']}")
@@ -610,7 +667,8 @@ def _tasks(todo: list, task_size: int) -> list:
     cases grouped by :func:`simulation_key` (first appearance order), each group cut in order."""
     groups: dict = {}
     for row in todo:
-        groups.setdefault(simulation_key(row["scenario"]), []).append(row)
+        key = tuple(simulation_key(t) for t in row.get("records") or [row["scenario"]])
+        groups.setdefault(key, []).append(row)
     return [group[i:i + task_size] for group in groups.values() for i in range(0, len(group), task_size)]
 
 

@@ -2,7 +2,8 @@
 
 Times the ``table6`` preset (30 s of motion, 200 Hz output, the preset's RK4 substeps --
 automatic when the preset leaves them out, then chosen inside ``simulate`` and timed with it --
-gravity on, heave only) as the median wall time (``time.perf_counter``) of several runs.
+gravity on, heave only) as the median CPU time (``time.process_time``, the figure to compare on
+a shared machine) and wall time (``time.perf_counter``) of several runs.
 The mechanism is built once, outside the timed region; each timed run is one complete call
 of ``simulate`` (seat motion, integration with closure projection, IMU channels). Prints a
 markdown block with the figures, the closure violation reported by the truth, and the machine.
@@ -98,25 +99,26 @@ def run(preset: str, runs: int, warmup: int) -> dict:
     t_build = time.perf_counter() - t0
 
     def once():
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         exp = simulate(mech, test.law, test.excitation, sc.model.mounts, duration=test.duration,
                        sample_rate=test.sample_rate, substeps=test.substeps, gravity=test.gravity,
                        progress=False, scenario_text=sc.text)
-        return time.perf_counter() - t, exp
+        return time.perf_counter() - t, time.process_time() - c, exp
 
     for _ in range(warmup):
         once()
-    times, exp = [], None
+    times, cpus, exp = [], [], None
     for _ in range(runs):
-        dt, exp = once()
+        dt, dc, exp = once()
         times.append(dt)
+        cpus.append(dc)
     n_samples = int(round(test.duration * test.sample_rate))
     # the preset may leave the substeps to simulate() (automatic, from the fastest pole)
     substeps = test.substeps if test.substeps is not None else stable_substeps(
         mech, test.law, test.gravity, test.sample_rate)
     n_steps = n_samples * substeps
-    return {"preset": preset, "scenario": sc, "build": t_build, "times": times,
-            "median": statistics.median(times), "n_samples": n_samples, "n_steps": n_steps,
+    return {"preset": preset, "scenario": sc, "build": t_build, "times": times, "cpus": cpus,
+            "median": statistics.median(times), "cpu_median": statistics.median(cpus), "n_samples": n_samples, "n_steps": n_steps,
             "substeps": substeps,
             "n_evals": 4 * n_steps + 1, "closure": exp.truth.closure_violation}
 
@@ -139,9 +141,12 @@ def markdown(res: dict, info: dict) -> str:
         "",
         "| quantity | value |",
         "|---|---|",
-        f"| `simulate()` wall time, median of {len(res['times'])} | **{med:.3f} s** |",
+        f"| `simulate()` CPU time (`time.process_time`, single thread), median of {len(res['cpus'])} | "
+        f"**{res['cpu_median']:.3f} s** |",
+        f"| `simulate()` wall time, median of {len(res['times'])} | {med:.3f} s |",
         f"| fastest run | {min(res['times']):.3f} s |",
-        f"| runs (s) | {ts} |",
+        f"| runs, wall (s) | {ts} |",
+        f"| runs, CPU (s) | {', '.join(f'{c:.3f}' for c in res['cpus'])} |",
         f"| real-time factor (motion / wall) | {sc.test.duration / med:.1f} |",
         f"| per RK4 step | {1e6 * med / res['n_steps']:.1f} µs |",
         f"| per dynamics evaluation (whole run / evaluations) | {1e6 * med / res['n_evals']:.2f} µs |",

@@ -114,10 +114,26 @@ def joint_power(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndarra
 
 def joint_power_rnea(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndarray,
                      seat_acceleration: np.ndarray, gravity: np.ndarray) -> np.ndarray:
-    """:func:`joint_power` sample by sample with Pinocchio's RNEA (W, shape (n,)).
+    """:func:`joint_power` sample by sample with Pinocchio's RNEA.
 
     The reference of :func:`joint_power`, and its route for arm models whose joints the
-    batch kinematics does not support. Parameters as :func:`joint_power`.
+    batch kinematics does not support.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+        The arm on the collective. Its ``model.gravity`` is used as workspace and restored.
+    q, v, a : ndarray of shape (n, 8)
+        Coordinates (rad), rates (rad/s), accelerations (rad/s^2) relative to the seat.
+    seat_acceleration : ndarray of shape (n, 3)
+        m/s^2, world.
+    gravity : ndarray of shape (3,)
+        m/s^2, world.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        W, ``q̇ . RNEA(q, q̇, q̈; gravity = gravity - a_seat)`` per sample.
     """
     model = mechanism.model
     data = model.createData()

@@ -357,7 +357,7 @@ def _identify_records(args) -> int:
         motions.append(_motion(args, exp, mech, g, route))
         imposed.append(exp.truth.law if exp.truth is not None else None)
     args.experiment = paths
-    res = identify_records(mechs, motions, args.law, gravity)
+    res = identify_records(mechs, motions, args.law, gravity, inertia=_inertia_prior(args))
     truth = imposed if all(law is not None for law in imposed) else None
     out = res.to_dict(paths, truth, mechs, gravity)
     out["provenance"] = {"experiments": [_provenance(args, p)["experiment"] for p in paths],
@@ -372,8 +372,23 @@ def _identify_records(args) -> int:
         print(f"  {p['joint']:<9}{p['name']:<3}{p['coordinate']:<4}{p['value']:>12.5g} ± {se:<12}"
               + (f" ({err:+.3f} %)" if err is not None else "") + (" " + ",".join(p["flags"]) if p["flags"] else ""))
     print(res.identifiability.summary())
+    if res.inertia is not None:
+        print(res.inertia.combinations.summary())
     print(f"  assumption: {out['preload_assumption']}")
     return 0
+
+
+def _inertia_prior(args):
+    """``--inertia estimate``: the prior relative standard deviation of the inertial factors
+    (``--body-uncertainty``, default 0.10); None with ``--inertia nominal``."""
+    from ..estimation.body_uncertainty import DEFAULT_BODY_UNCERTAINTY
+
+    if getattr(args, "inertia", "nominal") != "estimate":
+        return None
+    if args.body_uncertainty == "none":
+        raise PilotdynError("--inertia estimate regularises the inertial corrections by --body-uncertainty: "
+                            "give a FRACTION (default 0.10), not none")
+    return DEFAULT_BODY_UNCERTAINTY if args.body_uncertainty is None else float(args.body_uncertainty)
 
 
 def cmd_design(args) -> int:
@@ -456,7 +471,8 @@ def cmd_identify(args) -> int:
     motion = _motion(args, exp, mech, gravity, route)
     from ..estimation.impedance import format_impedance, identify_impedance
 
-    result = METHODS[route.method](mech, motion, law, gravity)
+    inertia = _inertia_prior(args)
+    result = METHODS[route.method](mech, motion, law, gravity, inertia=inertia)
     # an imported record's alignment estimates (mounting, clock offset, gyroscope bias) and its
     # sensor noise are in the motion: first-order propagation by re-running motion and fit
     # (estimation/uncertainty.py, docs/measured.md); not with a MOTION.h5 (no route to re-run)
@@ -482,11 +498,17 @@ def cmd_identify(args) -> int:
 
         noise_spread = propagate_noise(mech, exp, route, law, gravity, draws, overrides)
         result = result.with_propagated("noise", noise_spread.stderr, DOMINATED)
-    result, body = _body_uncertainty(result, mech, motion, law, gravity, route.method, args.body_uncertainty)
+    body = None
+    if inertia is None:
+        result, body = _body_uncertainty(result, mech, motion, law, gravity, route.method, args.body_uncertainty)
     imposed = exp.truth.law if exp.truth is not None else None
     out = result.to_dict(imposed)
-    out["body_uncertainty"] = (body.to_dict([prm.label for prm in result.law.parameters]) if body is not None
-                               else {"fraction": None})
+    if inertia is not None:
+        out["body_uncertainty"] = {"fraction": inertia, "propagation": "the prior of --inertia estimate: the law's "
+                                   "stderr is its marginal posterior one (stderr_model its share)"}
+    else:
+        out["body_uncertainty"] = (body.to_dict([prm.label for prm in result.law.parameters]) if body is not None
+                                   else {"fraction": None})
     if propagation is not None:
         out["alignment_uncertainty"] = {
             "method": "first-order, central differences at +-1 sigma of each input; "
@@ -521,6 +543,8 @@ def cmd_identify(args) -> int:
               + (f" ({err:+.3f} %)" if err is not None else ""))
     if result.identifiability is not None:
         print(result.identifiability.summary())
+    if result.inertia is not None:
+        print(result.inertia.combinations.summary())
     print(format_impedance(out["impedance"]))
     return 0
 

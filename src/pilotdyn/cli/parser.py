@@ -266,6 +266,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "and of the collective's mass, propagated into every standard error and flag "
                         "(default 0.10, pilotdyn's assumption for de Leva's regressions, docs/model-error.md); "
                         "none: the noise part only")
+    p.add_argument("--inertia", choices=["nominal", "estimate"], default="nominal",
+                   help="nominal (default): the body model's masses, centres of mass and inertias as given, their "
+                        "uncertainty propagated (--body-uncertainty); estimate: the identifiable combinations of the "
+                        "segments' and the collective's inertial corrections estimated with the law, regularised "
+                        "towards the body model by --body-uncertainty (Gaussian prior); RESULT.json's inertia says "
+                        "which combinations the record(s) determine, and the law's standard errors include the "
+                        "factors' posterior uncertainty (linear laws; docs/model-error.md)")
     _add_motion_options(p)
     _add_model_options(p)
     p.set_defaults(func=commands.cmd_identify)

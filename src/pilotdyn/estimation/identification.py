@@ -94,7 +94,12 @@ class Identification:
     stderr_parts : dict, optional
         {part: ndarray of shape (n_p,)}: the standard errors ``stderr`` adds in quadrature when
         input uncertainties were propagated (:meth:`with_propagated`): ``fit`` (the residual's:
-        least squares or jackknife) and e.g. ``alignment``.
+        least squares or jackknife) and e.g. ``alignment``; with the inertia estimated,
+        ``fit`` (the factors held at their estimate) and ``model`` (what their posterior
+        uncertainty adds).
+    inertia : InertiaEstimate, optional
+        With ``inertia`` given to :func:`identify_power_balance`: the body's inertial factors
+        estimated with the law (:mod:`pilotdyn.estimation.inertia`).
     """
 
     law: JointLaw
@@ -110,6 +115,7 @@ class Identification:
     damping_power_stderr: float | None = None
     identifiability: Identifiability | None = None
     stderr_parts: dict | None = None
+    inertia: object = None
 
     def with_propagated(self, part: str, stderr: np.ndarray, dominated: float = 0.5) -> "Identification":
         """This result with a propagated standard error added in quadrature.
@@ -202,6 +208,7 @@ class Identification:
             out["damping_power"] = dp
         if self.identifiability is not None:
             out["identifiability"] = self.identifiability.to_dict()
+        out["inertia"] = self.inertia.to_dict() if self.inertia is not None else {"mode": "nominal"}
         return out
 
 
@@ -231,7 +238,7 @@ def equilibrium_preload_basis(mechanism: Mechanism) -> np.ndarray:
 
 
 def identify_power_balance(mechanism: Mechanism, motion: Motion, kind: str, gravity: np.ndarray,
-                           trim: float = 1.0, preload: str = "free") -> Identification:
+                           trim: float = 1.0, preload: str = "free", inertia: float | None = None) -> Identification:
     """Identify a law's parameters from a motion by the power balance.
 
     Parameters
@@ -252,6 +259,10 @@ def identify_power_balance(mechanism: Mechanism, motion: Motion, kind: str, grav
         free they make the regressor singular to about 1e-9, which any noise turns into
         stiffness errors of thousands of %. Restricting them assumes the pilot's preload is the
         minimum-norm one, which is the simulation's convention, not a physiological fact.
+    inertia : float, optional
+        ``--inertia estimate``: the prior relative standard deviation of the body's inertial
+        factors (``--body-uncertainty``); the factors are estimated with the law, regularised
+        towards the nominal body (:func:`_inertia_fit`). Laws linear in their parameters only.
 
     Returns
     -------
@@ -266,7 +277,15 @@ def identify_power_balance(mechanism: Mechanism, motion: Motion, kind: str, grav
         raise IdentificationError(f"the record has {n} samples after the {trim} s start-up, too few for "
                             f"the {len(params)} parameters of law {kind}")
     q, v, a = motion.q[keep], motion.v[keep], motion.a[keep]
-    pj = joint_power(mechanism, q, v, a, motion.seat_acceleration[keep], gravity)     # Eq. 17
+    if inertia is None:
+        pj = joint_power(mechanism, q, v, a, motion.seat_acceleration[keep], gravity)     # Eq. 17
+    else:
+        from .inertia import inertial_parameters, power_inertia_regressor
+
+        if not JointLaw(kind, np.ones(len(params))).linear_mask.all():
+            raise IdentificationError(f"--inertia estimate needs a law linear in its parameters, not {kind}")
+        phi = power_inertia_regressor(mechanism, q, v, a, motion.seat_acceleration[keep], gravity)
+        pj = phi @ inertial_parameters(mechanism)                                        # Eq. 17
     # unknowns theta with p = T theta: T = I, or the preload columns through the basis
     T = np.eye(len(params))
     method = "power-balance"
@@ -285,17 +304,24 @@ def identify_power_balance(mechanism: Mechanism, motion: Motion, kind: str, grav
     Bs = B / scale
     U, s, Vt = np.linalg.svd(Bs, full_matrices=False)
     theta = Vt.T @ ((U.T @ pj) / s) / scale if u_hat is None else u_hat                # Eq. 19
+    estimate = parts = None
+    if inertia is None:
+        resid = B @ theta - pj_fit
+        sigma2 = float(resid @ resid) / max(n - B.shape[1], 1)
+        cov_theta = ((Vt.T / s**2) @ Vt) / np.outer(scale, scale) * sigma2
+        jack = _jackknife_estimates(Bs, pj_fit, scale, T, blocks=10)
+    else:
+        theta, cov_theta, cov_fit, resid, jack, estimate = _inertia_fit(B, pj, phi, mechanism, inertia, T)
     p = T @ theta
-    resid = B @ theta - pj_fit
-    sigma2 = float(resid @ resid) / max(n - B.shape[1], 1)
-    cov_theta = ((Vt.T / s**2) @ Vt) / np.outer(scale, scale) * sigma2
     cov_p = T @ cov_theta @ T.T
     stderr_ols = np.sqrt(np.diag(cov_p))
     with np.errstate(invalid="ignore", divide="ignore"):
         correlation = cov_p / np.outer(stderr_ols, stderr_ols)
     correlation = np.where(np.isfinite(correlation), np.clip(correlation, -1.0, 1.0), 0.0)
-    jack = _jackknife_estimates(Bs, pj_fit, scale, T, blocks=10)
     stderr = np.maximum(stderr_ols, _jackknife_spread(jack))
+    if estimate is not None:
+        se_fit = np.sqrt(np.diag(T @ cov_fit @ T.T))
+        parts = {"fit": se_fit, "model": np.sqrt(np.clip(stderr**2 - se_fit**2, 0.0, None))}
     is_r = np.array([prm.name in DAMPINGS for prm in params])
     damping_weights = np.where(is_r, -A.mean(axis=0), 0.0)                              # mean of q̇_c²
     damping_stderr = float(max(np.sqrt(damping_weights @ cov_p @ damping_weights),
@@ -321,7 +347,72 @@ def identify_power_balance(mechanism: Mechanism, motion: Motion, kind: str, grav
                           condition_number=float(s[0] / s[-1]), method=method,
                           motion=motion.source, n_samples=n, correlation=correlation,
                           damping_weights=damping_weights, damping_power_stderr=damping_stderr,
-                          identifiability=ident)
+                          identifiability=ident, stderr_parts=parts, inertia=estimate)
+
+
+def _inertia_fit(B: np.ndarray, pj: np.ndarray, phi: np.ndarray, mechanism: Mechanism, fraction: float,
+                 T: np.ndarray, blocks: int = 10):
+    """The power balance with the body's inertial factors estimated (``--inertia estimate``).
+
+    The joint power the nominal body gives is ``pj = phi pi(1)``; the true body's is
+    ``phi pi(f)``, so ``B theta = pj + phi (pi(f) - pi(1)) + e``. With the prior
+    ``f ~ N(1, fraction² I)`` the law and the factors are the MAP estimate
+    (:func:`pilotdyn.estimation.inertia.map_fit`), the residual's variance ``sigma²`` from the
+    fit's residual over its effective degrees of freedom (two passes, the first from the
+    nominal fit). The jackknife refits the linearised problem without each block of samples,
+    the prior kept.
+
+    Returns
+    -------
+    theta : ndarray of shape (n_u,)
+    cov_theta : ndarray of shape (n_u, n_u)
+        Marginal posterior covariance (the factors integrated out).
+    cov_fit : ndarray of shape (n_u, n_u)
+        Covariance with the factors held at their estimate.
+    resid : ndarray of shape (n,)
+        W, ``B theta - pj - phi (pi(f̂) - pi(1))``.
+    jack : ndarray of shape (blocks, n_p)
+        Delete-one-block estimates of ``p = T theta``.
+    estimate : InertiaEstimate
+    """
+    from .body_uncertainty import BODY_QUANTITIES
+    from .inertia import InertiaEstimate, inverse_gram, inertial_combinations, inertial_parameters, map_fit
+
+    pi0 = inertial_parameters(mechanism)
+    nu = B.shape[1]
+    theta0 = np.linalg.lstsq(B, pj, rcond=None)[0]
+    r0 = B @ theta0 - pj
+    sigma = float(np.sqrt(r0 @ r0 / max(pj.size - nu, 1)))
+    for _ in range(2):
+        def residual(f, sigma=sigma):
+            return B / sigma, (pj + phi @ (inertial_parameters(mechanism, f) - pi0)) / sigma
+
+        theta, f, cov, H, r, its = map_fit(residual, nu, fraction, BODY_QUANTITIES)
+        n_eff = float(np.trace(H @ cov @ H.T))
+        sigma = sigma * float(np.sqrt(r @ r / max(pj.size - n_eff, 1.0)))
+    theta, f, cov, H, r, its = map_fit(lambda x: (B / sigma, (pj + phi @ (inertial_parameters(mechanism, x) - pi0))
+                                                  / sigma), nu, fraction, BODY_QUANTITIES)
+    Hl, Hf = H[:, :nu], H[:, nu:]
+    cov_fit = inverse_gram(Hl)
+    Ql = np.linalg.qr(Hl)[0]
+    combos = inertial_combinations((Hf - Ql @ (Ql.T @ Hf)) * fraction, fraction, BODY_QUANTITIES, f - 1.0)
+    estimate = InertiaEstimate(quantities=BODY_QUANTITIES, factors=f, stderr=np.sqrt(np.diag(cov)[nu:]),
+                               fraction=float(fraction), combinations=combos, iterations=its)
+    # jackknife of the linearised MAP problem (rows of a block removed, the prior kept)
+    nb = f.size
+    y = H @ np.r_[theta, f] + r                        # the linearised target at the estimate
+    prior = np.hstack([np.zeros((nb, nu)), np.eye(nb) / fraction])
+    edges = np.linspace(0, y.size, blocks + 1).astype(int)
+    jack = []
+    for b in range(blocks):
+        keep = np.ones(y.size, dtype=bool)
+        keep[edges[b]:edges[b + 1]] = False
+        lhs = np.vstack([H[keep], prior])
+        sc = np.linalg.norm(lhs, axis=0)
+        sc[sc == 0] = 1.0
+        sol = np.linalg.lstsq(lhs / sc, np.r_[y[keep], np.ones(nb) / fraction], rcond=None)[0] / sc
+        jack.append(T @ sol[:nu])
+    return theta, cov[:nu, :nu], cov_fit, -r * sigma, np.array(jack), estimate
 
 
 def law_regressor(kind: str, q: np.ndarray, v: np.ndarray, pj: np.ndarray, T: np.ndarray):
@@ -411,7 +502,7 @@ def _jackknife_spread(est: np.ndarray) -> np.ndarray:
 
 
 def identify_equilibrium_preload(mechanism: Mechanism, motion: Motion, kind: str, gravity: np.ndarray,
-                                 trim: float = 1.0) -> Identification:
+                                 trim: float = 1.0, inertia: float | None = None) -> Identification:
     """:func:`identify_power_balance` with ``preload='equilibrium'``.
 
     The ``-bias`` laws' preload is restricted to :func:`equilibrium_preload_basis` (method
@@ -432,12 +523,14 @@ def identify_equilibrium_preload(mechanism: Mechanism, motion: Motion, kind: str
         m/s^2, world frame (``(0, 0, -9.80665)`` or zero).
     trim : float
         s, start-up discarded (the excitation's ramp).
+    inertia : float, optional
+        As for :func:`identify_power_balance`.
 
     Returns
     -------
     Identification
     """
-    return identify_power_balance(mechanism, motion, kind, gravity, trim, preload="equilibrium")
+    return identify_power_balance(mechanism, motion, kind, gravity, trim, preload="equilibrium", inertia=inertia)
 
 
 METHODS = {"power-balance": identify_power_balance,

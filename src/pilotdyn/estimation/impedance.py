@@ -274,6 +274,11 @@ class Impedance:
     covariance : ndarray of shape (6, 6), optional
         Of ``(K11, K12, K22, R11, R12, R22)``: the instrumental-variable correlation scaled to
         the reported standard errors (for combining records, :mod:`pilotdyn.estimation.records`).
+    response : ndarray of shape (6, m), optional
+        With ``extra`` regressors given to :func:`identify_impedance`: the change of
+        ``(K11, K12, K22, R11, R12, R22)`` per unit coefficient of each extra column added to the
+        projected forces, the final fit's weights and instruments held (the fit is linear in
+        the forces then; :mod:`pilotdyn.estimation.inertia`).
     """
 
     stiffness: np.ndarray
@@ -288,6 +293,7 @@ class Impedance:
     n_samples: int
     method: str = "reduced-equations"
     covariance: np.ndarray | None = None
+    response: np.ndarray | None = None
 
     def to_dict(self, mechanism: Mechanism | None = None, imposed: JointLaw | None = None,
                 gravity: np.ndarray | None = None, law: JointLaw | None = None) -> dict:
@@ -424,7 +430,7 @@ def _simulated_instruments(M, K, R, b, time, seat_acceleration):
 
 
 def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
-                       estimator: str = "iv", progress=None) -> Impedance:
+                       estimator: str = "iv", progress=None, extra=None, forces=None) -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     The fit with the second-order terms (cubic potential, configuration-dependent damping) is
@@ -448,14 +454,22 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
         Instrumental variables (default) or least squares.
     progress : optional
         Passed on.
+    extra : ndarray of shape (2, n_kept, m), optional
+        Extra columns of the projected forces (N m per unit coefficient, on the samples after
+        ``trim``) whose effect on the impedance is returned as ``response`` (e.g. the inertial
+        regressor, :func:`pilotdyn.estimation.inertia.reduced_inertia_regressor`).
+    forces : ndarray of shape (n_kept, 2), optional
+        The projected forces (:func:`reduced_forces` on the samples after ``trim``) when
+        already made.
 
     Returns
     -------
     Impedance
     """
-    forces = {}                                  # the projection of each sample, made once for both fits
-    full = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces)
-    linear = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, 8, forces)
+    # the projection of each sample, made once for both fits
+    forces = {} if forces is None else {"f": np.asarray(forces, dtype=float)}
+    full = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces, extra)
+    linear = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, 8, forces, extra)
     se_full = np.r_[full.stiffness_stderr.ravel(), full.damping_stderr.ravel()]
     se_lin = np.r_[linear.stiffness_stderr.ravel(), linear.damping_stderr.ravel()]
     if np.all(np.isfinite(se_full)) and np.all(se_full <= 3.0 * se_lin):
@@ -466,7 +480,8 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
 
 
 def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
-                        estimator: str = "iv", progress=None, nu: int = NU, forces=None) -> Impedance:
+                        estimator: str = "iv", progress=None, nu: int = NU, forces=None,
+                        extra=None) -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     Parameters
@@ -496,6 +511,8 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
     forces : dict, optional
         Cache of the projected forces (key ``"f"``), filled by the first call and reused by the
         next on the same motion and ``trim``.
+    extra : ndarray of shape (2, n_kept, m), optional
+        Columns whose linear effect on the fit is returned as ``response``.
 
     Returns
     -------
@@ -581,6 +598,11 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
         e[j] = h
         G[:, j] = (derived(theta + e) - derived(theta - e)) / (2 * h)
     se_c = np.sqrt(np.maximum(np.diag(G @ cov @ G.T), np.diag(G @ cov_jack @ G.T)))
+    response = None
+    if extra is not None:
+        # the last pass is linear in the forces for its weights and instruments: theta = (Z^T X)^-1 Z^T W f
+        E = (np.asarray(extra, dtype=float) * w_used[:, None, None]).reshape(2 * n, -1)
+        response = (np.linalg.solve(ZX, Zs.T @ E) / scale[:, None])[2:8]
     return Impedance(stiffness=K, damping=R, stiffness_stderr=_sym(se[2:5]), damping_stderr=_sym(se[5:8]),
                      static=theta[:2].copy(), mass=M,
                      collective={"stiffness": kc, "damping": rc, "stiffness_stderr": float(se_c[0]),
@@ -588,7 +610,7 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
                                  "meaning": "quasi-static moment about the hinge per collective rotation, "
                                             "the hand free to turn on the handle (grip condensed out)"},
                      residual_rms=rms, condition_number=float(np.linalg.cond(Xs)), n_samples=n,
-                     method=method, covariance=_scaled_covariance(cov[2:8, 2:8], se[2:8]))
+                     method=method, covariance=_scaled_covariance(cov[2:8, 2:8], se[2:8]), response=response)
 
 
 def _scaled_covariance(cov: np.ndarray, se: np.ndarray) -> np.ndarray:

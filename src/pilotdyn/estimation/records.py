@@ -142,6 +142,14 @@ class RecordsIdentification:
     reduced_chi2 : float
         Of the stacked fit (about 1 when the records agree within their covariances).
     method : str
+    inertia : InertiaEstimate, optional
+        With ``inertia`` given to :func:`identify_records`: the body's inertial factors
+        estimated with the law (:mod:`pilotdyn.estimation.inertia`); ``stderr`` is then the
+        law's marginal posterior standard error.
+    stderr_parts : dict, optional
+        ``{"fit": ..., "model": ...}`` with the inertia estimated: the standard errors with the
+        factors held at their estimate, and the part the factors' uncertainty adds in
+        quadrature.
     """
 
     kind: str
@@ -154,6 +162,8 @@ class RecordsIdentification:
     identifiability: Identifiability
     reduced_chi2: float
     method: str = "impedance-stack"
+    inertia: object = None
+    stderr_parts: dict | None = None
 
     def law(self, record: int = 0) -> JointLaw:
         """The identified law with record ``record``'s preload (kind ``*-bias``)."""
@@ -186,6 +196,8 @@ class RecordsIdentification:
                  "value": float(self.values[i]),
                  "stderr": float(self.stderr[i]) if np.isfinite(self.stderr[i]) else None,   # None: undetermined
                  "flags": list(self.flags[i])}
+            for part, se in (self.stderr_parts or {}).items():
+                e[f"stderr_{part}"] = float(se[i])
             if ref is not None:
                 v = ref.parameter_value(p)
                 if v is not None:
@@ -201,7 +213,7 @@ class RecordsIdentification:
             else:
                 entry["impedance"] = imp.to_dict()
             records.append(entry)
-        return {"law": self.kind, "method": self.method, "records": records, "parameters": params,
+        out = {"law": self.kind, "method": self.method, "records": records, "parameters": params,
                 "reduced_chi2": self.reduced_chi2,
                 "condition_number": (self.identifiability.condition_number
                                      if np.isfinite(self.identifiability.condition_number) else None),
@@ -211,6 +223,8 @@ class RecordsIdentification:
                 "axes": "segment-fixed: shoulder about the humerus frame (x long axis, z elbow flexion axis; "
                         "Wu et al. 2005 second humerus frame), elbow about its flexion axis, wrist about "
                         "hand-fixed axes (x along the handle, z along the hand)"}
+        out["inertia"] = self.inertia.to_dict() if self.inertia is not None else {"mode": "nominal"}
+        return out
 
 
 def stack(designs, impedances, kind: str):
@@ -258,7 +272,8 @@ def stack(designs, impedances, kind: str):
     return x, np.sqrt(np.diag(cov)), ident, chi2, cov
 
 
-def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: float = 1.0) -> RecordsIdentification:
+def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: float = 1.0,
+                     inertia: float | None = None) -> RecordsIdentification:
     """Identify one law (shared ``k``, ``r``) from several records (module docstring).
 
     Parameters
@@ -274,6 +289,10 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
         m/s^2, world frame.
     trim : float
         s, start-up discarded in each record.
+    inertia : float, optional
+        ``--inertia estimate``: the prior relative standard deviation of the body's inertial
+        factors (``--body-uncertainty``), estimated with the law (:func:`stack_inertia`);
+        None: the body model as given.
 
     Returns
     -------
@@ -289,15 +308,29 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
                             f"not {kind}")
     if len(mechanisms) != len(motions) or not motions:
         raise PilotdynError("give one motion per record")
-    impedances, designs, preloads = [], [], []
+    impedances, designs, preloads, phis = [], [], [], []
     for mech, motion in zip(mechanisms, motions):
-        imp = identify_impedance(mech, motion, trim=trim)
+        extra = forces = None
+        if inertia is not None:
+            from .inertia import inertial_parameters, reduced_inertia_regressor
+
+            keep = motion.time >= motion.time[0] + trim
+            extra = reduced_inertia_regressor(mech, motion.q[keep], motion.v[keep], motion.a[keep],
+                                              motion.seat_acceleration[keep])
+            forces = (extra @ inertial_parameters(mech)).T                # the projected forces, (n, 2)
+        imp = identify_impedance(mech, motion, trim=trim, extra=extra, forces=forces)
         A, known, m0 = impedance_design(mech, kind, gravity)
         impedances.append(imp)
         designs.append((A, known))
         preloads.append(m0)
     obs = [(np.r_[imp.stiffness[_TRIU], imp.damping[_TRIU]], imp.covariance) for imp in impedances]
-    x, se, ident, chi2, _ = stack(designs, obs, kind)
+    estimate = parts = None
+    if inertia is None:
+        x, se, ident, chi2, _ = stack(designs, obs, kind)
+    else:
+        x, se, ident, chi2, estimate, se_fit, preloads = stack_inertia(
+            mechanisms, kind, gravity, obs, [imp.response for imp in impedances], inertia)
+        parts = {"fit": se_fit, "model": np.sqrt(np.clip(se**2 - se_fit**2, 0.0, None))}
     params = tuple(p for p in parameter_layout(kind)[0] if p.name in ("k", "r"))
     undetermined = ident.flagged()
     flags = []
@@ -316,7 +349,97 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
         flags.append(tuple(f))
     return RecordsIdentification(kind=kind, parameters=params, values=x, stderr=se, flags=tuple(flags),
                                  preloads=tuple(preloads), impedances=tuple(impedances),
-                                 identifiability=ident, reduced_chi2=chi2)
+                                 identifiability=ident, reduced_chi2=chi2, inertia=estimate, stderr_parts=parts)
+
+
+def stack_inertia(mechanisms, kind: str, gravity: np.ndarray, impedances, responses, fraction: float):
+    """The stack of :func:`stack` with the body's inertial factors estimated (``--inertia estimate``).
+
+    Record r's impedance, fitted to the forces the nominal body model gives, is
+    ``y_r = A_r p + known_r(f) - G_r (pi(f) - pi(1)) + e_r``: the law's map, the geometric
+    stiffness of gravity and of the equilibrium preload of the body with factors ``f``, minus
+    what the forces' inertial error puts into the fit (``G_r`` the impedance's ``response``
+    to the inertial regressor). With the prior ``f ~ N(1, fraction² I)`` the law and the
+    factors are the MAP estimate (:func:`pilotdyn.estimation.inertia.map_fit`); when the
+    reduced chi-square (effective degrees of freedom) exceeds 1, the records' covariances are
+    scaled by it and the fit repeated.
+
+    Parameters
+    ----------
+    mechanisms : list of Mechanism
+        The records' postures, nominal body.
+    kind : str
+        A linear law.
+    gravity : ndarray of shape (3,)
+        m/s^2, world frame.
+    impedances : list of (values (6,), covariance (6, 6))
+        Per record, as for :func:`stack`.
+    responses : list of ndarray of shape (6, 10 * n_joints)
+        Per record, :attr:`pilotdyn.estimation.impedance.Impedance.response` to the inertial regressor.
+    fraction : float
+        Prior relative standard deviation of every factor.
+
+    Returns
+    -------
+    values, stderr : ndarray of shape (n_k,)
+        The law's stiffnesses and dampings and their marginal posterior standard errors.
+    identifiability : Identifiability
+        Of the whitened law columns (as :func:`stack`).
+    reduced_chi2 : float
+    estimate : InertiaEstimate
+    stderr_fit : ndarray of shape (n_k,)
+        The law's standard errors with the factors held at their estimate.
+    preloads : list of ndarray of shape (6,)
+        N m, each record's minimum-norm equilibrium preload with the estimated body.
+    """
+    from .body_uncertainty import BODY_QUANTITIES, perturbed_mechanism
+    from .inertia import InertiaEstimate, inertial_combinations, inertial_parameters, inverse_gram, map_fit
+
+    params, _ = parameter_layout(kind)
+    keep = np.array([p.name in ("k", "r") for p in params])
+    q = BODY_QUANTITIES
+    pi0 = [inertial_parameters(m) for m in mechanisms]
+    A = np.vstack([impedance_design(m, kind, gravity)[0][:, keep] for m in mechanisms])
+    y = np.concatenate([v for v, _ in impedances])
+    covs = [c for _, c in impedances]
+
+    def solve(inflate):
+        L = cholesky(np.linalg.inv(block_diag(*covs) * inflate))             # W = Lᵀ L
+
+        def residual(f):
+            parts = []
+            for m, p0, G in zip(mechanisms, pi0, responses):
+                pert = perturbed_mechanism(m, dict(zip(q, f)))
+                known = impedance_design(pert, kind, gravity)[1]
+                parts.append(known - G @ (inertial_parameters(m, f) - p0))
+            return L @ A, L @ (y - np.concatenate(parts))
+
+        return L, map_fit(residual, int(keep.sum()), fraction, q)
+
+    def chi2_of(H, r, cov):
+        # effective parameters: the law's, plus the factors' share the data determine
+        n_eff = float(np.trace(H @ cov @ H.T))
+        return float(r @ r) / max(r.size - n_eff, 1.0)
+
+    L, (x, f, cov, H, r, its) = solve(1.0)
+    chi2 = chi2_of(H, r, cov)
+    if chi2 > 1.0:                                    # model error the covariances do not carry
+        L, (x, f, cov, H, r, its) = solve(chi2)
+    nk = x.size
+    se = np.sqrt(np.diag(cov)[:nk])
+    Hl, Hf = H[:, :nk], H[:, nk:]
+    se_fit = np.sqrt(np.diag(inverse_gram(Hl)))
+    # prior-scaled regressor of the factors, the law projected out
+    Ql = np.linalg.qr(Hl)[0]
+    Wf = (Hf - Ql @ (Ql.T @ Hf)) * fraction
+    combos = inertial_combinations(Wf, fraction, q, f - 1.0)
+    estimate = InertiaEstimate(quantities=q, factors=f, stderr=np.sqrt(np.diag(cov)[nk:]), fraction=float(fraction),
+                               combinations=combos, iterations=its)
+    labels = [p.label for p in params if p.name in ("k", "r")]
+    ident = analyse_regressor(Hl, L @ y, x, labels, blocks=0, sigma=1.0)
+    est_mechs = [perturbed_mechanism(m, dict(zip(q, f))) for m in mechanisms]
+    preloads = [equilibrium_preload(m, gravity) if np.any(gravity != 0) else np.zeros(N_LAW) for m in est_mechs]
+    return x, se, ident, chi2, estimate, se_fit, preloads
 
 
 def predicted_stderr(mechanisms, impedance_covariances, kind: str, gravity: np.ndarray) -> np.ndarray:

@@ -210,6 +210,10 @@ class ModelError:
                        handle_mass=ck.collective.handle_mass * cf)
         cockpit = replace(ck, shoulder=ck.shoulder + self.shoulder, collective=coll)
         grip = body.grip_offset
+        if grip is None and f["hand"]["com"] != 1.0:
+            # the default grip point is the hand's centre of mass: keep the nominal one, so that a
+            # com factor changes the inertia only (the grip point is model_error.grip_offset's)
+            grip = float(body.segments.hand.com[0])
         if self.grip_offset:
             base = grip if grip is not None else float(body.segments.hand.com[0])
             grip = base + self.grip_offset

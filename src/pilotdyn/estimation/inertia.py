@@ -1,0 +1,398 @@
+"""The body's inertial corrections estimated with the law (issue 11, item 4: ``--inertia estimate``).
+
+The equations of motion are linear in the standard inertial parameters of the bodies,
+``tau = Y(q, q̇, q̈; g) pi`` (Pinocchio's joint-torque regressor, ``pi`` ten per joint:
+mass, first moment ``m c``, inertia about the joint origin, ``Inertia.toDynamicParameters``).
+Every quantity the estimators take from the body model is then linear in ``pi``:
+
+* the joint power of the power balance (Eq. 17): ``Pi_j = q̇ . Y(q, q̇, q̈; g - a_s) pi``;
+* the equations projected on the closure (:mod:`pilotdyn.estimation.impedance`):
+  ``f = N_zᵀ Y(q, q̇, q̈; -a_s) pi``, and the impedance fitted to them, for fixed weights and
+  instruments, ``theta(f_true) = theta(f_nominal) + G Delta pi``;
+* the known geometric stiffness of gravity and of the equilibrium preload
+  (:func:`pilotdyn.estimation.records.impedance_design`), linear in the first moments.
+
+The unknown corrections are the ten relative factors of
+:data:`pilotdyn.estimation.body_uncertainty.BODY_QUANTITIES` (mass, centre of mass and inertia
+of the upper arm, forearm and hand, the collective's mass), ``f = 1`` the nominal body model,
+with the declared uncertainty as a Gaussian prior ``f ~ N(1, FRACTION² I)``
+(``--body-uncertainty``). ``pi(f)`` is evaluated exactly (:func:`inertial_parameters`), so the
+law and the factors are the maximum a posteriori (Tikhonov-regularised) estimate found by
+Gauss-Newton (:func:`map_fit`), and the law's standard errors are its marginal posterior
+ones: they carry what the record leaves undetermined of the body.
+
+What a record determines (:func:`inertial_combinations`): the prior-scaled regressor of the
+factors, ``W_f = (I - P_law) L J_f FRACTION`` (whitened data rows, the law's columns projected
+out), has singular values ``s_k`` and right singular vectors ``v_k``: the combination
+``v_kᵀ (f - 1)`` has posterior standard deviation ``FRACTION / sqrt(1 + s_k²)``; ``s_k > 1``
+means the record determines it better than the prior (``determined``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from ..model.mechanism import Mechanism
+from .body_uncertainty import BODY_QUANTITIES, perturbed_mechanism
+
+__all__ = ["INERTIA_MODES", "DETERMINED", "FACTOR_STEP", "InertialCombinations", "InertiaEstimate",
+           "inertial_parameters", "factor_jacobian", "power_inertia_regressor", "reduced_inertia_regressor",
+           "inertial_combinations", "map_fit", "inverse_gram"]
+
+#: ``--inertia`` choices: ``nominal`` (the body model as given) or ``estimate``
+INERTIA_MODES = ("nominal", "estimate")
+#: singular value of the prior-scaled regressor from which a combination is called determined
+#: (the record's information on it equals the prior's: posterior sd = prior sd / sqrt(2))
+DETERMINED = 1.0
+#: relative step of the central differences in the factors (pi is quadratic in each factor)
+FACTOR_STEP = 0.05
+#: Gauss-Newton iterations of the MAP fit (pi(f) is quadratic: two are converged to 1e-4)
+ITERATIONS = 3
+#: prior standard deviations a factor may move from 1 (a Gauss-Newton step going further is
+#: cut back; at 5 the prior density is 4e-6 of its peak)
+MAX_PRIOR_SD = 5.0
+
+
+def _factors(quantities, f) -> dict:
+    return {key: float(x) for key, x in zip(quantities, f)}
+
+
+def inertial_parameters(mechanism: Mechanism, factors=None, quantities=BODY_QUANTITIES) -> np.ndarray:
+    """The standard inertial parameters of every joint's body, shape (10 * n_joints,).
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+        The nominal arm on the collective.
+    factors : array_like of shape (n_b,), optional
+        Relative factors of ``quantities`` (default: all 1).
+    quantities : sequence of (str, str)
+        (body, quantity), as :data:`~pilotdyn.estimation.body_uncertainty.BODY_QUANTITIES`.
+
+    Returns
+    -------
+    ndarray
+        Per joint 1..n (Pinocchio order): ``m`` (kg), ``m c`` (kg m), the inertia about the
+        joint origin ``(Ixx, Ixy, Iyy, Ixz, Iyz, Izz)`` (kg m^2), joint frame.
+    """
+    mech = mechanism if factors is None else perturbed_mechanism(mechanism, _factors(quantities, factors))
+    model = mech.model
+    return np.concatenate([model.inertias[j].toDynamicParameters() for j in range(1, model.njoints)])
+
+
+def factor_jacobian(mechanism: Mechanism, factors=None, quantities=BODY_QUANTITIES,
+                    step: float = FACTOR_STEP) -> np.ndarray:
+    """``d pi / d f`` at ``factors``, shape (10 * n_joints, n_b), by central differences
+    (exact: ``pi`` is at most quadratic in each factor)."""
+    f0 = np.ones(len(quantities)) if factors is None else np.asarray(factors, dtype=float)
+    cols = []
+    for j in range(len(quantities)):
+        e = np.zeros(len(quantities))
+        e[j] = step
+        cols.append((inertial_parameters(mechanism, f0 + e, quantities)
+                     - inertial_parameters(mechanism, f0 - e, quantities)) / (2 * step))
+    return np.column_stack(cols)
+
+
+def power_inertia_regressor(mechanism: Mechanism, q, v, a, seat_acceleration, gravity) -> np.ndarray:
+    """The joint power's regressor on the inertial parameters, ``q̇ . Y(q, q̇, q̈; g - a_s)``.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    q, v, a : ndarray of shape (n, 8)
+        rad, rad/s, rad/s^2, relative to the seat.
+    seat_acceleration : ndarray of shape (n, 3)
+        m/s^2, world.
+    gravity : ndarray of shape (3,)
+        m/s^2, world.
+
+    Returns
+    -------
+    ndarray of shape (n, 10 * n_joints)
+        W per unit parameter; ``@ inertial_parameters(mechanism)`` is
+        :func:`pilotdyn.estimation.power_balance.joint_power`.
+    """
+    model = mechanism.model
+    data = model.createData()
+    saved = model.gravity.linear.copy()
+    out = np.empty((q.shape[0], 10 * (model.njoints - 1)))
+    try:
+        for i in range(q.shape[0]):
+            model.gravity.linear = gravity - seat_acceleration[i]
+            out[i] = v[i] @ pin.computeJointTorqueRegressor(model, data, q[i], v[i], a[i])
+    finally:
+        model.gravity.linear = saved
+    return out
+
+
+def reduced_inertia_regressor(mechanism: Mechanism, q, v, a, seat_acceleration) -> np.ndarray:
+    """The projected equations' regressor on the inertial parameters, ``N_z(q)ᵀ Y(q, q̇, q̈; -a_s)``.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    q, v, a : ndarray of shape (n, 8)
+        rad, rad/s, rad/s^2, relative to the seat.
+    seat_acceleration : ndarray of shape (n, 3)
+        m/s^2, world.
+
+    Returns
+    -------
+    ndarray of shape (2, n, 10 * n_joints)
+        N m per unit parameter on ``(collective, grip)``; ``@ inertial_parameters(mechanism)``
+        is :func:`pilotdyn.estimation.impedance.reduced_forces` (transposed).
+    """
+    from .impedance import tangent_map
+
+    model = mechanism.model
+    data = model.createData()
+    cdata = mechanism.constraint.createData()
+    saved = model.gravity.linear.copy()
+    out = np.empty((2, q.shape[0], 10 * (model.njoints - 1)))
+    try:
+        for i in range(q.shape[0]):
+            model.gravity.linear = -seat_acceleration[i]
+            Y = pin.computeJointTorqueRegressor(model, data, q[i], v[i], a[i])
+            out[:, i] = tangent_map(mechanism, q[i], data, cdata).T @ Y
+    finally:
+        model.gravity.linear = saved
+    return out
+
+
+@dataclass(frozen=True)
+class InertialCombinations:
+    """The combinations of the inertial factors a record (or records) determine.
+
+    Attributes
+    ----------
+    quantities : tuple of (str, str)
+        (body, quantity) of each factor.
+    fraction : float
+        Prior relative standard deviation of every factor.
+    singular_values : ndarray of shape (n_b,)
+        Of the prior-scaled regressor ``W_f`` (module docstring), decreasing; dimensionless.
+    directions : ndarray of shape (n_b, n_b)
+        Row k: the unit combination ``v_k`` of the factors.
+    values : ndarray of shape (n_b,)
+        ``v_kᵀ (f̂ - 1)`` at the estimate (relative).
+    stderr : ndarray of shape (n_b,)
+        Posterior standard deviation of each combination, ``fraction / sqrt(1 + s_k²)``
+        (scaled like the fit's residuals when they exceed their covariances).
+    """
+
+    quantities: tuple
+    fraction: float
+    singular_values: np.ndarray
+    directions: np.ndarray
+    values: np.ndarray
+    stderr: np.ndarray
+
+    @property
+    def determined(self) -> np.ndarray:
+        """Boolean (n_b,): ``s_k >= DETERMINED``."""
+        return self.singular_values >= DETERMINED
+
+    def label(self, k: int, top: int = 3) -> str:
+        """Combination k in words: its largest loadings, e.g. ``+0.71 forearm.mass -0.70 hand.com``."""
+        v = self.directions[k]
+        idx = np.argsort(-np.abs(v))[:top]
+        return " ".join(f"{v[i]:+.2f} {self.quantities[i][0]}.{self.quantities[i][1]}"
+                        for i in idx if abs(v[i]) >= 0.1)
+
+    def to_dict(self) -> dict:
+        """Plain types for RESULT.json's ``inertia.combinations``."""
+        return {"determined_from": DETERMINED, "quantities": [f"{b}.{q}" for b, q in self.quantities],
+                "combinations": [
+                    {"singular_value": float(s), "determined": bool(s >= DETERMINED),
+                     "loadings": {f"{b}.{q}": float(x) for (b, q), x in zip(self.quantities, self.directions[k])},
+                     "value": float(self.values[k]), "posterior_stderr": float(self.stderr[k]),
+                     "prior_stderr": self.fraction}
+                    for k, s in enumerate(self.singular_values)]}
+
+    def summary(self, indent: str = "  ") -> str:
+        """Lines for the screen: how many combinations are determined and which."""
+        n = int(self.determined.sum())
+        lines = [f"{indent}inertial corrections (prior {100 * self.fraction:g} % on each of {len(self.quantities)} "
+                 f"factors): {n} combination{'s' if n != 1 else ''} determined by the record(s) "
+                 f"(singular value of the prior-scaled regressor >= {DETERMINED:g})"]
+        for k, s in enumerate(self.singular_values):
+            tag = "determined" if s >= DETERMINED else "prior    "
+            lines.append(f"{indent}  s = {s:9.3g} {tag}  {100 * self.values[k]:+7.2f} ± {100 * self.stderr[k]:5.2f} %  "
+                         f"{self.label(k)}")
+        return "\n".join(lines)
+
+
+def inertial_combinations(Wf: np.ndarray, fraction: float, quantities, delta: np.ndarray,
+                          sigma: float = 1.0) -> InertialCombinations:
+    """The combinations of the factors that the data determine (module docstring).
+
+    Parameters
+    ----------
+    Wf : ndarray of shape (n_rows, n_b)
+        Whitened data rows' derivative in the factors, the law's columns projected out,
+        times ``fraction`` (the prior-scaled regressor).
+    fraction : float
+        Prior relative standard deviation of every factor.
+    quantities : sequence of (str, str)
+    delta : ndarray of shape (n_b,)
+        ``f̂ - 1``.
+    sigma : float
+        Scale of the data rows' noise (the reduced chi-square's root when above 1; 1 else),
+        already applied in ``Wf``; it is stated, not reapplied.
+
+    Returns
+    -------
+    InertialCombinations
+    """
+    n_b = Wf.shape[1]
+    _, s, Vt = np.linalg.svd(Wf, full_matrices=True) if Wf.shape[0] else (None, np.zeros(0), np.eye(n_b))
+    s = np.r_[s, np.zeros(n_b - s.size)]
+    Vt = Vt[:n_b]
+    # sign: the largest loading positive (a stable name)
+    Vt = Vt * np.sign(Vt[np.arange(n_b), np.argmax(np.abs(Vt), axis=1)])[:, None]
+    return InertialCombinations(quantities=tuple(quantities), fraction=float(fraction), singular_values=s,
+                                directions=Vt, values=Vt @ delta, stderr=fraction / np.sqrt(1.0 + s**2))
+
+
+@dataclass(frozen=True)
+class InertiaEstimate:
+    """The inertial factors estimated with the law.
+
+    Attributes
+    ----------
+    quantities : tuple of (str, str)
+    factors : ndarray of shape (n_b,)
+        Posterior mean (MAP) of each relative factor (1: nominal).
+    stderr : ndarray of shape (n_b,)
+        Marginal posterior standard deviation of each factor.
+    fraction : float
+        Prior relative standard deviation.
+    combinations : InertialCombinations
+    iterations : int
+        Gauss-Newton iterations made.
+    """
+
+    quantities: tuple
+    factors: np.ndarray
+    stderr: np.ndarray
+    fraction: float
+    combinations: InertialCombinations
+    iterations: int
+
+    def to_dict(self) -> dict:
+        """RESULT.json's ``inertia``."""
+        return {"mode": "estimate", "prior": {"distribution": "normal", "mean": 1.0, "stderr": self.fraction},
+                "method": "maximum a posteriori (Gauss-Newton on the law and the factors, Gaussian prior "
+                          "from --body-uncertainty); the law's stderr is its marginal posterior one",
+                "factors": {f"{b}.{q}": {"value": float(x), "stderr": float(e)}
+                            for (b, q), x, e in zip(self.quantities, self.factors, self.stderr)},
+                "iterations": self.iterations, **self.combinations.to_dict()}
+
+
+def map_fit(residual, n_law: int, fraction: float, quantities=BODY_QUANTITIES, iterations: int = ITERATIONS,
+            step: float = FACTOR_STEP):
+    """Maximum a posteriori law and factors of a whitened problem linear in the law.
+
+    Minimises ``||b(f) - A(f) p||² + ||(f - 1) / fraction||²`` by Gauss-Newton in ``f`` (the
+    law ``p`` solved exactly at each step).
+
+    Parameters
+    ----------
+    residual : callable
+        ``residual(f) -> (A, b)``: the whitened data rows at factors ``f`` (shape (n_b,)),
+        ``A`` (n_rows, n_law) the law's columns, ``b`` (n_rows,) the target; the data model is
+        ``b(f) = A(f) p + noise`` with unit-variance noise.
+    n_law : int
+        Number of law unknowns.
+    fraction : float
+        Prior relative standard deviation of each factor.
+    quantities : sequence of (str, str)
+    iterations : int
+    step : float
+        Relative step of the factor derivatives (central differences of ``A p - b``).
+
+    Returns
+    -------
+    p : ndarray of shape (n_law,)
+    f : ndarray of shape (n_b,)
+    cov : ndarray of shape (n_law + n_b, n_law + n_b)
+        Posterior covariance of ``(p, f)`` (unit noise: scale it by the residual's variance).
+    H : ndarray of shape (n_rows, n_law + n_b)
+        The whitened data rows' Jacobian at the estimate.
+    r : ndarray of shape (n_rows,)
+        The data residual ``b - A p`` at the estimate.
+    iterations : int
+    """
+    nb = len(quantities)
+    f = np.ones(nb)
+    prior_rows = np.hstack([np.zeros((nb, n_law)), np.eye(nb) / fraction])
+    A, b = residual(f)
+    p = _law_given(A, b)
+    it = 0
+    for it in range(1, iterations + 1):
+        Jf = _factor_derivative(residual, p, f, step)
+        # linearised at (p, f): b - A p_new - Jf df, and (f + df - 1) / fraction
+        lhs = np.vstack([np.hstack([A, Jf]), prior_rows])
+        rhs = np.r_[b, (1.0 - f) / fraction]
+        scale = np.linalg.norm(lhs, axis=0)
+        scale[scale == 0] = 1.0
+        sol = np.linalg.lstsq(lhs / scale, rhs, rcond=None)[0] / scale
+        p, df = sol[:n_law], sol[n_law:]
+        # a step beyond MAX_PRIOR_SD prior standard deviations is cut back along its direction
+        # (the linearisation is not trusted there, and a factor must stay positive)
+        reach = np.max(np.abs(f + df - 1.0)) / (MAX_PRIOR_SD * fraction)
+        if reach > 1.0:
+            t = _step_within(f, df, MAX_PRIOR_SD * fraction)
+            df = t * df
+        f = f + df
+        A, b = residual(f)
+        if np.max(np.abs(df)) < 1e-5:
+            break
+    p = _law_given(A, b)                               # the law is exactly the least squares at f
+    Jf = _factor_derivative(residual, p, f, step)
+    H = np.hstack([A, Jf])
+    lhs = np.vstack([H, prior_rows])
+    scale = np.linalg.norm(lhs, axis=0)
+    scale[scale == 0] = 1.0
+    cov = inverse_gram(lhs / scale) / np.outer(scale, scale)
+    return p, f, cov, H, b - A @ p, it
+
+
+def inverse_gram(X):
+    """``(Xᵀ X)⁻¹`` by the SVD of ``X`` (the normal matrix would square a condition number
+    that reaches 1e7 here)."""
+    _, s, Vt = np.linalg.svd(X, full_matrices=False)
+    return (Vt.T / np.maximum(s, 1e-300) ** 2) @ Vt
+
+
+def _law_given(A, b):
+    """The law's least squares for given factors (column-scaled)."""
+    scale = np.linalg.norm(A, axis=0)
+    scale[scale == 0] = 1.0
+    return np.linalg.lstsq(A / scale, b, rcond=None)[0] / scale
+
+
+def _step_within(f, df, bound):
+    """The largest ``t`` in (0, 1] with ``|f + t df - 1| <= bound`` for every factor (``f``
+    itself within the bound)."""
+    t = 1.0
+    for fi, di in zip(f - 1.0, df):
+        if di != 0 and abs(fi + di) > bound:
+            t = min(t, (np.sign(di) * bound - fi) / di)
+    return max(t, 0.0)
+
+
+def _factor_derivative(residual, p, f, step):
+    """``d (A(f) p - b(f)) / d f`` by central differences, shape (n_rows, n_b)."""
+    cols = []
+    for j in range(f.size):
+        e = np.zeros(f.size)
+        e[j] = step
+        Ap, bp = residual(f + e)
+        Am, bm = residual(f - e)
+        cols.append(((Ap @ p - bp) - (Am @ p - bm)) / (2 * step))
+    return np.column_stack(cols)

@@ -1,0 +1,163 @@
+"""--inertia estimate (issue 11, item 4): the body's inertial factors estimated with the law."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import short
+
+from pilotdyn.cli import main
+from pilotdyn.estimation.body_uncertainty import BODY_QUANTITIES, perturbed_mechanism
+from pilotdyn.estimation.identification import identify_power_balance
+from pilotdyn.estimation.impedance import reduced_forces
+from pilotdyn.estimation.inertia import (factor_jacobian, inertial_combinations, inertial_parameters, map_fit,
+                                         power_inertia_regressor, reduced_inertia_regressor)
+from pilotdyn.estimation.power_balance import joint_power
+from pilotdyn.estimation.reconstruction import motion_from_truth
+from pilotdyn.estimation.records import identify_records
+from pilotdyn.model.model_error import ModelError
+from pilotdyn.simulation.run import run_scenario
+
+#: a true body that is not the estimator's: every arm segment's mass, com and inertia off by up to 9 %
+TRUE = {"upper_arm": {"mass": 0.93, "com": 1.06, "inertia": 1.08}, "forearm": {"mass": 1.09, "com": 0.95,
+        "inertia": 0.94}, "hand": {"mass": 1.05, "com": 0.92, "inertia": 1.07}}
+
+
+def test_regressors_reproduce_the_nominal_dynamics(table6_short):
+    """q̇ . Y pi is the power balance's joint power and N_zᵀ Y pi the projected forces (Pinocchio's
+    joint-torque regressor against RNEA, independent code paths)."""
+    s, exp = table6_short
+    mech = s.model.build_mechanism()
+    m = motion_from_truth(exp)
+    sl = slice(200, 260)
+    q, v, a, sa = m.q[sl], m.v[sl], m.a[sl], m.seat_acceleration[sl]
+    g = np.array([0.0, 0.0, -9.80665])
+    pi = inertial_parameters(mech)
+    pj = joint_power(mech, q, v, a, sa, g)
+    assert np.allclose(power_inertia_regressor(mech, q, v, a, sa, g) @ pi, pj, rtol=1e-10, atol=1e-12)
+    f = reduced_forces(mech, q, v, a, sa, progress=False)
+    assert np.allclose((reduced_inertia_regressor(mech, q, v, a, sa) @ pi).T, f, rtol=1e-10, atol=1e-12)
+    # a perturbed body's parameters are linear in its mass factor, and the Jacobian says so
+    J = factor_jacobian(mech)
+    f1 = np.ones(len(BODY_QUANTITIES))
+    f1[3] = 1.1                                                      # forearm mass
+    assert np.allclose(inertial_parameters(mech, f1) - pi, 0.1 * J[:, 3], atol=1e-12)
+    pert = perturbed_mechanism(mech, {("forearm", "mass"): 1.1})
+    assert np.allclose(inertial_parameters(pert), inertial_parameters(mech, f1))
+
+
+def test_combinations_and_posterior_on_a_known_regressor():
+    """A linear problem with a known rank: b = A p + C (f - 1) + e, C of rank 2 orthogonal to A.
+    The MAP solution, the singular values of the prior-scaled regressor (exactly C's scaled by
+    the prior) and the posterior standard errors fraction / sqrt(1 + s²) against the closed form."""
+    r = np.random.default_rng(0)
+    n, n_law, nb, frac = 200, 3, len(BODY_QUANTITIES), 0.1
+    Q = np.linalg.qr(r.normal(size=(n, n_law + 2)))[0]
+    A = Q[:, :n_law] * [3.0, 2.0, 1.0]
+    V = np.linalg.qr(r.normal(size=(nb, nb)))[0]                   # the factors' combinations
+    C = np.outer(Q[:, n_law], V[:, 0]) * 40.0 + np.outer(Q[:, n_law + 1], V[:, 1]) * 5.0
+    p_true, f_true = np.array([1.0, -2.0, 0.5]), 1 + 0.05 * r.normal(size=nb)
+    b = A @ p_true + C @ (f_true - 1) + 0.01 * r.normal(size=n)
+    sigma = 0.01
+
+    def residual(f):                                                 # b(f) = A p: b - C (f - 1)
+        return A / sigma, (b - C @ (f - 1.0)) / sigma
+
+    p, f, cov, H, res, _ = map_fit(residual, n_law, frac)
+    # closed form: the augmented least squares [A C; 0 I/frac] [p; f-1] = [b; 0]
+    M = np.vstack([np.hstack([A, C]) / sigma, np.hstack([np.zeros((nb, n_law)), np.eye(nb) / frac])])
+    sol, *_ = np.linalg.lstsq(M, np.r_[b / sigma, np.zeros(nb)], rcond=None)
+    assert np.allclose(p, sol[:n_law], atol=1e-8)
+    assert np.allclose(f - 1, sol[n_law:], atol=1e-8)
+    assert np.allclose(cov, np.linalg.inv(M.T @ M), rtol=1e-6, atol=1e-14)
+    Ql = np.linalg.qr(H[:, :n_law])[0]
+    Hf = H[:, n_law:]
+    c = inertial_combinations((Hf - Ql @ (Ql.T @ Hf)) * frac, frac, BODY_QUANTITIES, f - 1)
+    assert np.allclose(c.singular_values[:2], [40.0 * frac / sigma, 5.0 * frac / sigma], rtol=1e-8)
+    assert np.allclose(c.singular_values[2:], 0.0, atol=1e-8)
+    assert c.determined.sum() == 2
+    assert abs(abs(c.directions[0] @ V[:, 0]) - 1) < 1e-8 and abs(abs(c.directions[1] @ V[:, 1]) - 1) < 1e-8
+    # posterior sd of each combination = the closed form's, and the prior's where undetermined
+    Cf = np.linalg.inv(M.T @ M)[n_law:, n_law:]
+    assert np.allclose(c.stderr, np.sqrt(np.diag(c.directions @ Cf @ c.directions.T)), rtol=1e-6)
+    assert np.allclose(c.stderr[2:], frac)
+    # the two determined combinations are recovered within their standard errors
+    assert np.all(np.abs(c.directions[:2] @ (f - f_true)) < 4 * c.stderr[:2])
+
+
+def _perturbed(scenario):
+    return replace(scenario, model_error=ModelError(factors=TRUE))
+
+
+def test_power_balance_with_the_inertia_estimated_beats_the_nominal_body():
+    """A record simulated with a body off by up to 9 % per quantity (not the estimator's model),
+    exact motion, free preload: the nominal body gives errors of hundreds of %, the estimated
+    inertia recovers every stiffness and damping, and its intervals cover them."""
+    s = _perturbed(short("table6", duration=6.0))
+    exp = run_scenario(s, progress=False)
+    mech = s.model.build_mechanism()                                # the nominal body
+    m = motion_from_truth(exp)
+    g = np.asarray(exp.truth.gravity)
+    truth = exp.truth.law
+    nominal = identify_power_balance(mech, m, "lvi-bias", g)
+    est = identify_power_balance(mech, m, "lvi-bias", g, inertia=0.10)
+    kr = [i for i, p in enumerate(est.law.parameters) if p.name in ("k", "r")]
+    ref = np.array([truth.parameter_value(est.law.parameters[i]) for i in kr])
+    err_nom = np.abs(nominal.law.values[kr] - ref) / ref
+    err_est = np.abs(est.law.values[kr] - ref) / ref
+    assert np.max(err_nom) > 0.5
+    assert np.max(err_est) < 0.15, err_est
+    assert np.all(np.abs(est.law.values[kr] - ref) < 3 * est.stderr[kr])
+    assert est.inertia is not None and est.inertia.combinations.determined.sum() >= 3
+    assert np.all(est.stderr_parts["model"] >= 0)
+
+
+@pytest.mark.slow
+def test_records_with_the_inertia_estimated_beat_the_nominal_body():
+    """Four postures with the same perturbed body (exact motion, 5 s each): the stack with the
+    inertial factors estimated has every k and r within 15 % and half the nominal mean error (nominal: up to 60 %), covered."""
+    base = short("table12-xyz", duration=5.0)
+    c0 = base.cockpit.collective
+    h = np.asarray(c0.hinge, dtype=float)
+    variants = [{}, {"elevation": np.deg2rad(50.0)}, {"hinge": h + [0, 0, 0.06]}, {"hinge": h + [-0.06, 0, 0]}]
+    mechs, motions = [], []
+    for i, v in enumerate(variants):
+        s = replace(base, model=replace(base.model, cockpit=replace(base.cockpit, collective=replace(c0, **v))))
+        s = _perturbed(s.with_test(excitation=replace(s.excitation, seed=10 + i)))
+        exp = run_scenario(s, progress=False)
+        mechs.append(s.model.build_mechanism())
+        motions.append(motion_from_truth(exp))
+    g = np.asarray(exp.truth.gravity)
+    truth = exp.truth.law
+    nom = identify_records(mechs, motions, "lvo-bias", g)
+    est = identify_records(mechs, motions, "lvo-bias", g, inertia=0.10)
+    ref = np.array([truth.parameter_value(p) for p in est.parameters])
+    e_nom = np.abs(nom.values - ref) / ref
+    e_est = np.abs(est.values - ref) / ref
+    assert np.max(e_nom) > 0.15
+    assert np.max(e_est) < 0.15 and np.mean(e_est) < 0.5 * np.mean(e_nom), (e_nom, e_est)
+    assert np.mean(np.abs(est.values - ref) <= 1.96 * est.stderr) >= 0.9
+    d = est.to_dict()
+    assert d["inertia"]["mode"] == "estimate" and any(c["determined"] for c in d["inertia"]["combinations"])
+
+
+def test_cli_inertia_estimate(tmp_path):
+    """identify --inertia estimate: RESULT.json says which combinations are determined, with
+    posterior standard errors, and the screen lists them; --body-uncertainty none is refused."""
+    text = short("table6", duration=5.0).text.replace("duration = 30.0", "duration = 5.0")
+    scen = tmp_path / "s.toml"
+    scen.write_text(text + "\n[model_error]\nforearm = { mass = 1.08 }\nupper_arm = { com = 0.94 }\n")
+    h5 = tmp_path / "e.h5"
+    assert main(["simulate", str(scen), "-o", str(h5)]) == 0
+    out = tmp_path / "r.json"
+    assert main(["identify", str(h5), "--law", "lvi-bias", "-o", str(out), "--inertia", "estimate"]) == 0
+    r = json.loads(out.read_text())
+    inert = r["inertia"]
+    assert inert["mode"] == "estimate" and len(inert["combinations"]) == len(BODY_QUANTITIES)
+    assert all(c["posterior_stderr"] <= c["prior_stderr"] + 1e-12 for c in inert["combinations"])
+    assert inert["factors"]["forearm.mass"]["stderr"] < 0.10
+    assert all("stderr_model" in p for p in r["parameters"])
+    assert main(["identify", str(h5), "--law", "lvi-bias", "-o", str(tmp_path / "x.json"), "--inertia", "estimate",
+                 "--body-uncertainty", "none"]) != 0
+    assert not (tmp_path / "x.json").exists()

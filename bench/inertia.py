@@ -40,6 +40,11 @@ def quiet(argv):
     return out.getvalue()
 
 
+def modes(a):
+    """nominal, estimate (default prior) and, with --collective-uncertainty, estimate-collective."""
+    return ("nominal", "estimate") + (("estimate-collective",) if a.collective_uncertainty else ())
+
+
 def draw(records, d, a, work):
     files = []
     for i, path in enumerate(records, 1):
@@ -51,10 +56,13 @@ def draw(records, d, a, work):
                "--noise-seed", str(1000 * d + i)])
         files.append(str(h5))
     out = {}
-    for mode in ("nominal", "estimate"):
+    for mode in modes(a):
         res = work / f"d{d}-{mode}.json"
         t = time.process_time()
-        quiet(["identify", *files, "--law", a.law, "-o", str(res), "--inertia", mode])
+        extra = ["--inertia", "nominal"] if mode == "nominal" else ["--inertia", "estimate"]
+        if mode == "estimate-collective":
+            extra += ["--collective-uncertainty", a.collective_uncertainty]
+        quiet(["identify", *files, "--law", a.law, "-o", str(res), *extra])
         out[mode] = json.loads(res.read_text())
         out[mode]["cpu_s"] = time.process_time() - t
     for f in files:
@@ -71,6 +79,9 @@ def main_bench(argv=None):
     ap.add_argument("--spread", type=float, default=0.10)
     ap.add_argument("--law", default="lvo-bias")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--collective-uncertainty", default=None,
+                    help="also identify with --inertia estimate --collective-uncertainty FRACTION (the collective "
+                         "weighed), on the same records")
     a = ap.parse_args(argv)
     records = sorted(Path(a.design).glob("record-*.toml"))
     if not records:
@@ -87,10 +98,12 @@ def main_bench(argv=None):
         bar.close()
     labels = [f"{p['joint']}.{p['name']}_{p['coordinate']}" for p in runs[0]["nominal"]["parameters"]]
     summary = {"draws": a.draws, "records": len(records), "duration": a.duration, "level": a.level,
-               "spread": a.spread, "law": a.law, "wall_s": None, "modes": {}}
+               "spread": a.spread, "law": a.law, "collective_uncertainty": a.collective_uncertainty,
+               "wall_s": None, "modes": {}}
     print(f"{len(records)} designed records ({a.design}), {a.duration:g} s each, noise {a.level} on every channel, "
-          f"every segment's mass, com and inertia within +-{100 * a.spread:g} % (uniform), {a.draws} draws")
-    for mode in ("nominal", "estimate"):
+          f"every segment's mass, com and inertia within +-{100 * a.spread:g} % (uniform), {a.draws} draws"
+          + (f"; --collective-uncertainty {a.collective_uncertainty}" if a.collective_uncertainty else ""))
+    for mode in modes(a):
         err = np.array([[p["error_percent"] for p in r[mode]["parameters"]] for r in runs])
         se = np.array([[100 * p["stderr"] / abs(p["imposed"]) if p["stderr"] is not None else np.inf
                         for p in r[mode]["parameters"]] for r in runs])
@@ -104,7 +117,7 @@ def main_bench(argv=None):
                                               covered.mean(axis=0), ok)]
         m = {"parameters": rows, "coverage95_all": float(covered.mean()),
              "cpu_s_median": float(np.median([r[mode]["cpu_s"] for r in runs]))}
-        if mode == "estimate":
+        if mode != "nominal":
             det = [sum(c["determined"] for c in r[mode]["inertia"]["combinations"]) for r in runs]
             fac = np.array([[r[mode]["inertia"]["factors"][q]["value"] for q in r[mode]["inertia"]["quantities"]]
                             for r in runs])
@@ -114,22 +127,32 @@ def main_bench(argv=None):
             m["first_combinations"] = [c["loadings"] for c in runs[0][mode]["inertia"]["combinations"][:4]]
             m["factors_mean"] = dict(zip(runs[0][mode]["inertia"]["quantities"], fac.mean(axis=0).tolist()))
         summary["modes"][mode] = m
-    print("| parameter | nominal: mean abs error % | coverage | `--inertia estimate`: mean abs error % | mean error % "
-          "| median stderr % | coverage | target |")
-    print("|---|---|---|---|---|---|---|---|")
-    for rn, re_ in zip(summary["modes"]["nominal"]["parameters"], summary["modes"]["estimate"]["parameters"]):
-        tgt = TARGET_K if re_["parameter"].split(".")[1].startswith("k") else TARGET_R
-        print(f"| {re_['parameter']} | {rn['mean_abs_error_percent']:.2f} | {rn['coverage95']:.2f} | "
-              f"{re_['mean_abs_error_percent']:.2f} | {re_['mean_error_percent']:+.2f} | {re_['mean_stderr_percent']:.2f} "
-              f"| {re_['coverage95']:.2f} | {'met' if re_['within_target'] else 'MISSED'} (≤ {tgt:g} %) |")
-    for mode in ("nominal", "estimate"):
+    est = [m for m in modes(a) if m != "nominal"]
+    print("| parameter | nominal: mean abs error % | coverage | "
+          + " | ".join(f"`{m}`: mean abs error % | mean error % | median stderr % | coverage" for m in est)
+          + " | target |")
+    print("|---|---|---|" + "---|---|---|---|" * len(est) + "---|")
+    for j, rn in enumerate(summary["modes"]["nominal"]["parameters"]):
+        tgt = TARGET_K if rn["parameter"].split(".")[1].startswith("k") else TARGET_R
+        cells = []
+        for m in est:
+            re_ = summary["modes"][m]["parameters"][j]
+            cells.append(f"{re_['mean_abs_error_percent']:.2f}{'' if re_['within_target'] else ' (missed)'} | "
+                         f"{re_['mean_error_percent']:+.2f} | {re_['mean_stderr_percent']:.2f} | {re_['coverage95']:.2f}")
+        print(f"| {rn['parameter']} | {rn['mean_abs_error_percent']:.2f} | {rn['coverage95']:.2f} | "
+              + " | ".join(cells) + f" | ≤ {tgt:g} % |")
+    for mode in modes(a):
         m = summary["modes"][mode]
         print(f"{mode}: 95 % coverage over every parameter-draw pair {100 * m['coverage95_all']:.1f} % "
-              f"(target ≥ {100 * TARGET_COVERAGE:.0f} %); identify CPU median {m['cpu_s_median']:.1f} s")
-    e = summary["modes"]["estimate"]
-    print(f"inertial combinations determined (singular value >= 1): {e['determined_combinations']['min']}-"
-          f"{e['determined_combinations']['max']} of 10; median singular values "
-          + ", ".join(f"{s:.3g}" for s in e["singular_values_median"]))
+              f"(target ≥ {100 * TARGET_COVERAGE:.0f} %); every k within {TARGET_K:g} % and r within {TARGET_R:g} %: "
+              f"{'met' if all(r['within_target'] for r in m['parameters']) else 'missed'}; "
+              f"identify CPU median {m['cpu_s_median']:.1f} s")
+    for mode in est:
+        e = summary["modes"][mode]
+        print(f"{mode}: inertial combinations determined (singular value >= 1): {e['determined_combinations']['min']}-"
+              f"{e['determined_combinations']['max']} of 10; median singular values "
+              + ", ".join(f"{s:.3g}" for s in e["singular_values_median"]))
+        print(f"{mode}: mean estimated factors " + ", ".join(f"{k} {v:.3f}" for k, v in e["factors_mean"].items()))
     summary["wall_s"] = time.time() - t0
     print(f"wall {summary['wall_s']:.0f} s")
     if a.json:

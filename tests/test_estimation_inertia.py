@@ -50,7 +50,8 @@ def test_regressors_reproduce_the_nominal_dynamics(table6_short):
 def test_combinations_and_posterior_on_a_known_regressor():
     """A linear problem with a known rank: b = A p + C (f - 1) + e, C of rank 2 orthogonal to A.
     The MAP solution, the singular values of the prior-scaled regressor (exactly C's scaled by
-    the prior) and the posterior standard errors fraction / sqrt(1 + s²) against the closed form."""
+    the prior) and the posterior standard errors 1 / sqrt(1 + s²) prior standard deviations
+    against the closed form."""
     r = np.random.default_rng(0)
     n, n_law, nb, frac = 200, 3, len(BODY_QUANTITIES), 0.1
     Q = np.linalg.qr(r.normal(size=(n, n_law + 2)))[0]
@@ -78,12 +79,20 @@ def test_combinations_and_posterior_on_a_known_regressor():
     assert np.allclose(c.singular_values[2:], 0.0, atol=1e-8)
     assert c.determined.sum() == 2
     assert abs(abs(c.directions[0] @ V[:, 0]) - 1) < 1e-8 and abs(abs(c.directions[1] @ V[:, 1]) - 1) < 1e-8
-    # posterior sd of each combination = the closed form's, and the prior's where undetermined
-    Cf = np.linalg.inv(M.T @ M)[n_law:, n_law:]
+    # posterior sd of each combination (prior units) = the closed form's, the prior's where undetermined
+    Cf = np.linalg.inv(M.T @ M)[n_law:, n_law:] / frac**2
     assert np.allclose(c.stderr, np.sqrt(np.diag(c.directions @ Cf @ c.directions.T)), rtol=1e-6)
-    assert np.allclose(c.stderr[2:], frac)
+    assert np.allclose(c.stderr[2:], 1.0)
+    assert np.allclose(c.stderr[:2], 1 / np.sqrt(1 + c.singular_values[:2] ** 2))
     # the two determined combinations are recovered within their standard errors
-    assert np.all(np.abs(c.directions[:2] @ (f - f_true)) < 4 * c.stderr[:2])
+    assert np.all(np.abs(c.directions[:2] @ (f - f_true)) / frac < 4 * c.stderr[:2])
+    # a per-factor prior: the closed form again
+    prior = np.full(nb, frac)
+    prior[-1] = 0.01
+    p2, f2, cov2, *_ = map_fit(residual, n_law, prior)
+    M2 = np.vstack([M[:n], np.hstack([np.zeros((nb, n_law)), np.diag(1 / prior)])])
+    sol2, *_ = np.linalg.lstsq(M2, np.r_[b / sigma, np.zeros(nb)], rcond=None)
+    assert np.allclose(f2 - 1, sol2[n_law:], atol=1e-8) and np.allclose(cov2, np.linalg.inv(M2.T @ M2), rtol=1e-6)
 
 
 def _perturbed(scenario):
@@ -156,6 +165,7 @@ def test_cli_inertia_estimate(tmp_path):
     inert = r["inertia"]
     assert inert["mode"] == "estimate" and len(inert["combinations"]) == len(BODY_QUANTITIES)
     assert all(c["posterior_stderr"] <= c["prior_stderr"] + 1e-12 for c in inert["combinations"])
+    assert sum(c["determined"] for c in inert["combinations"]) >= 3
     assert inert["factors"]["forearm.mass"]["stderr"] < 0.10
     assert all("stderr_model" in p for p in r["parameters"])
     assert main(["identify", str(h5), "--law", "lvi-bias", "-o", str(tmp_path / "x.json"), "--inertia", "estimate",

@@ -379,16 +379,23 @@ def _identify_records(args) -> int:
 
 
 def _inertia_prior(args):
-    """``--inertia estimate``: the prior relative standard deviation of the inertial factors
-    (``--body-uncertainty``, default 0.10); None with ``--inertia nominal``."""
+    """``--inertia estimate``: the prior relative standard deviation of each inertial factor
+    (``--body-uncertainty``, default 0.10, and ``--collective-uncertainty``); None with
+    ``--inertia nominal``."""
     from ..estimation.body_uncertainty import DEFAULT_BODY_UNCERTAINTY
+    from ..estimation.inertia import prior_stderr
 
     if getattr(args, "inertia", "nominal") != "estimate":
+        if getattr(args, "collective_uncertainty", None) is not None:
+            raise PilotdynError("--collective-uncertainty is the prior of --inertia estimate")
         return None
     if args.body_uncertainty == "none":
         raise PilotdynError("--inertia estimate regularises the inertial corrections by --body-uncertainty: "
                             "give a FRACTION (default 0.10), not none")
-    return DEFAULT_BODY_UNCERTAINTY if args.body_uncertainty is None else float(args.body_uncertainty)
+    body = DEFAULT_BODY_UNCERTAINTY if args.body_uncertainty is None else float(args.body_uncertainty)
+    if body <= 0.0:
+        raise PilotdynError("--inertia estimate needs a positive --body-uncertainty (the prior's spread), not 0")
+    return prior_stderr(body, args.collective_uncertainty)
 
 
 def cmd_design(args) -> int:
@@ -504,7 +511,7 @@ def cmd_identify(args) -> int:
     imposed = exp.truth.law if exp.truth is not None else None
     out = result.to_dict(imposed)
     if inertia is not None:
-        out["body_uncertainty"] = {"fraction": inertia, "propagation": "the prior of --inertia estimate: the law's "
+        out["body_uncertainty"] = {"fraction": float(inertia[0]), "collective": float(inertia[-1]), "propagation": "the prior of --inertia estimate: the law's "
                                    "stderr is its marginal posterior one (stderr_model its share)"}
     else:
         out["body_uncertainty"] = (body.to_dict([prm.label for prm in result.law.parameters]) if body is not None

@@ -60,6 +60,16 @@ def _body_uncertainty(text: str):
     return value
 
 
+def _positive_fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a fraction (e.g. 0.01), got {text!r}") from None
+    if not (np.isfinite(value) and 0.0 < value < 1.0):
+        raise argparse.ArgumentTypeError(f"must be a fraction within 0 and 1, exclusive (e.g. 0.01), got {text!r}")
+    return value
+
+
 def _rate(text: str) -> float:
     if text.lower() in ("off", "none"):
         return 0.0
@@ -273,6 +283,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "towards the body model by --body-uncertainty (Gaussian prior); RESULT.json's inertia says "
                         "which combinations the record(s) determine, and the law's standard errors include the "
                         "factors' posterior uncertainty (linear laws; docs/model-error.md)")
+    p.add_argument("--collective-uncertainty", metavar="FRACTION", type=_positive_fraction, default=None,
+                   help="with --inertia estimate: the prior relative standard deviation of the collective's mass "
+                        "(lever and grip head; its inertia with it), e.g. 0.01 once it is weighed (default: "
+                        "--body-uncertainty's)")
     _add_motion_options(p)
     _add_model_options(p)
     p.set_defaults(func=commands.cmd_identify)

@@ -259,9 +259,10 @@ def identify_power_balance(mechanism: Mechanism, motion: Motion, kind: str, grav
         free they make the regressor singular to about 1e-9, which any noise turns into
         stiffness errors of thousands of %. Restricting them assumes the pilot's preload is the
         minimum-norm one, which is the simulation's convention, not a physiological fact.
-    inertia : float, optional
+    inertia : float or ndarray of shape (10,), optional
         ``--inertia estimate``: the prior relative standard deviation of the body's inertial
-        factors (``--body-uncertainty``); the factors are estimated with the law, regularised
+        factors (``--body-uncertainty``, ``--collective-uncertainty``; one, or one per
+        :data:`~pilotdyn.estimation.body_uncertainty.BODY_QUANTITIES`); the factors are estimated with the law, regularised
         towards the nominal body (:func:`_inertia_fit`). Laws linear in their parameters only.
 
     Returns
@@ -350,7 +351,7 @@ def identify_power_balance(mechanism: Mechanism, motion: Motion, kind: str, grav
                           identifiability=ident, stderr_parts=parts, inertia=estimate)
 
 
-def _inertia_fit(B: np.ndarray, pj: np.ndarray, phi: np.ndarray, mechanism: Mechanism, fraction: float,
+def _inertia_fit(B: np.ndarray, pj: np.ndarray, phi: np.ndarray, mechanism: Mechanism, fraction,
                  T: np.ndarray, blocks: int = 10):
     """The power balance with the body's inertial factors estimated (``--inertia estimate``).
 
@@ -379,6 +380,7 @@ def _inertia_fit(B: np.ndarray, pj: np.ndarray, phi: np.ndarray, mechanism: Mech
     from .inertia import InertiaEstimate, inverse_gram, inertial_combinations, inertial_parameters, map_fit
 
     pi0 = inertial_parameters(mechanism)
+    fraction = np.broadcast_to(np.asarray(fraction, dtype=float), (len(BODY_QUANTITIES),))
     nu = B.shape[1]
     theta0 = np.linalg.lstsq(B, pj, rcond=None)[0]
     r0 = B @ theta0 - pj
@@ -397,7 +399,7 @@ def _inertia_fit(B: np.ndarray, pj: np.ndarray, phi: np.ndarray, mechanism: Mech
     Ql = np.linalg.qr(Hl)[0]
     combos = inertial_combinations((Hf - Ql @ (Ql.T @ Hf)) * fraction, fraction, BODY_QUANTITIES, f - 1.0)
     estimate = InertiaEstimate(quantities=BODY_QUANTITIES, factors=f, stderr=np.sqrt(np.diag(cov)[nu:]),
-                               fraction=float(fraction), combinations=combos, iterations=its)
+                               prior=combos.prior, combinations=combos, iterations=its)
     # jackknife of the linearised MAP problem (rows of a block removed, the prior kept)
     nb = f.size
     y = H @ np.r_[theta, f] + r                        # the linearised target at the estimate

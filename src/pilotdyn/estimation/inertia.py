@@ -38,7 +38,7 @@ import pinocchio as pin
 from ..model.mechanism import Mechanism
 from .body_uncertainty import BODY_QUANTITIES, perturbed_mechanism
 
-__all__ = ["INERTIA_MODES", "DETERMINED", "FACTOR_STEP", "InertialCombinations", "InertiaEstimate",
+__all__ = ["prior_stderr", "INERTIA_MODES", "DETERMINED", "FACTOR_STEP", "InertialCombinations", "InertiaEstimate",
            "inertial_parameters", "factor_jacobian", "power_inertia_regressor", "reduced_inertia_regressor",
            "inertial_combinations", "map_fit", "inverse_gram"]
 
@@ -54,6 +54,22 @@ ITERATIONS = 3
 #: prior standard deviations a factor may move from 1 (a Gauss-Newton step going further is
 #: cut back; at 5 the prior density is 4e-6 of its peak)
 MAX_PRIOR_SD = 5.0
+
+
+def prior_stderr(body: float, collective: float | None = None, quantities=BODY_QUANTITIES) -> np.ndarray:
+    """The prior relative standard deviation of each factor, shape (n_b,).
+
+    Parameters
+    ----------
+    body : float
+        ``--body-uncertainty``: every segment's mass, centre of mass and inertia.
+    collective : float, optional
+        ``--collective-uncertainty``: the collective's mass (a machine part, weighed and swung
+        more easily than a segment); default ``body``.
+    quantities : sequence of (str, str)
+    """
+    return np.array([collective if (b == "collective" and collective is not None) else body for b, _ in quantities],
+                    dtype=float)
 
 
 def _factors(quantities, f) -> dict:
@@ -167,25 +183,28 @@ def reduced_inertia_regressor(mechanism: Mechanism, q, v, a, seat_acceleration) 
 class InertialCombinations:
     """The combinations of the inertial factors a record (or records) determine.
 
+    The factors are taken in prior units, ``u_i = (f_i - 1) / prior_i`` (the prior is then
+    ``N(0, I)``); combination k is ``c_k = v_kᵀ u``.
+
     Attributes
     ----------
     quantities : tuple of (str, str)
         (body, quantity) of each factor.
-    fraction : float
-        Prior relative standard deviation of every factor.
+    prior : ndarray of shape (n_b,)
+        Prior relative standard deviation of each factor.
     singular_values : ndarray of shape (n_b,)
         Of the prior-scaled regressor ``W_f`` (module docstring), decreasing; dimensionless.
     directions : ndarray of shape (n_b, n_b)
-        Row k: the unit combination ``v_k`` of the factors.
+        Row k: the unit combination ``v_k`` of the prior-scaled factors.
     values : ndarray of shape (n_b,)
-        ``v_kᵀ (f̂ - 1)`` at the estimate (relative).
+        ``c_k`` at the estimate, in prior standard deviations.
     stderr : ndarray of shape (n_b,)
-        Posterior standard deviation of each combination, ``fraction / sqrt(1 + s_k²)``
-        (scaled like the fit's residuals when they exceed their covariances).
+        Posterior standard deviation of each ``c_k``, ``1 / sqrt(1 + s_k²)`` prior standard
+        deviations (the prior's is 1).
     """
 
     quantities: tuple
-    fraction: float
+    prior: np.ndarray
     singular_values: np.ndarray
     directions: np.ndarray
     values: np.ndarray
@@ -195,6 +214,11 @@ class InertialCombinations:
     def determined(self) -> np.ndarray:
         """Boolean (n_b,): ``s_k >= DETERMINED``."""
         return self.singular_values >= DETERMINED
+
+    @property
+    def isotropic(self) -> float | None:
+        """The common prior relative standard deviation, None when the factors' differ."""
+        return float(self.prior[0]) if np.allclose(self.prior, self.prior[0]) else None
 
     def label(self, k: int, top: int = 3) -> str:
         """Combination k in words: its largest loadings, e.g. ``+0.71 forearm.mass -0.70 hand.com``."""
@@ -206,56 +230,59 @@ class InertialCombinations:
     def to_dict(self) -> dict:
         """Plain types for RESULT.json's ``inertia.combinations``."""
         return {"determined_from": DETERMINED, "quantities": [f"{b}.{q}" for b, q in self.quantities],
+                "units": "prior standard deviations of the factors (u_i = (f_i - 1) / prior_i)",
                 "combinations": [
                     {"singular_value": float(s), "determined": bool(s >= DETERMINED),
                      "loadings": {f"{b}.{q}": float(x) for (b, q), x in zip(self.quantities, self.directions[k])},
-                     "value": float(self.values[k]), "posterior_stderr": float(self.stderr[k]),
-                     "prior_stderr": self.fraction}
+                     "value": float(self.values[k]), "posterior_stderr": float(self.stderr[k]), "prior_stderr": 1.0}
                     for k, s in enumerate(self.singular_values)]}
 
     def summary(self, indent: str = "  ") -> str:
         """Lines for the screen: how many combinations are determined and which."""
         n = int(self.determined.sum())
-        lines = [f"{indent}inertial corrections (prior {100 * self.fraction:g} % on each of {len(self.quantities)} "
-                 f"factors): {n} combination{'s' if n != 1 else ''} determined by the record(s) "
-                 f"(singular value of the prior-scaled regressor >= {DETERMINED:g})"]
+        iso = self.isotropic
+        prior = f"{100 * iso:g} % on each of {len(self.quantities)} factors" if iso is not None else \
+            ", ".join(f"{100 * x:g} %" for x in self.prior)
+        unit = "%" if iso is not None else "sd"
+        k_unit = 100 * iso if iso is not None else 1.0
+        lines = [f"{indent}inertial corrections (prior {prior}): {n} combination{'s' if n != 1 else ''} of the "
+                 f"factors determined by the record(s) (singular value of the prior-scaled regressor >= "
+                 f"{DETERMINED:g}); value ± posterior stderr ({'relative, ' if iso is not None else ''}prior "
+                 f"{'10 %' if iso == 0.1 else '1 sd' if iso is None else f'{100 * iso:g} %'})"]
         for k, s in enumerate(self.singular_values):
-            tag = "determined" if s >= DETERMINED else "prior    "
-            lines.append(f"{indent}  s = {s:9.3g} {tag}  {100 * self.values[k]:+7.2f} ± {100 * self.stderr[k]:5.2f} %  "
-                         f"{self.label(k)}")
+            tag = "determined" if s >= DETERMINED else "prior     "
+            lines.append(f"{indent}  s = {s:9.3g} {tag} {k_unit * self.values[k]:+7.2f} ± {k_unit * self.stderr[k]:5.2f} "
+                         f"{unit}  {self.label(k)}")
         return "\n".join(lines)
 
 
-def inertial_combinations(Wf: np.ndarray, fraction: float, quantities, delta: np.ndarray,
-                          sigma: float = 1.0) -> InertialCombinations:
+def inertial_combinations(Wf: np.ndarray, prior, quantities, delta: np.ndarray) -> InertialCombinations:
     """The combinations of the factors that the data determine (module docstring).
 
     Parameters
     ----------
     Wf : ndarray of shape (n_rows, n_b)
-        Whitened data rows' derivative in the factors, the law's columns projected out,
-        times ``fraction`` (the prior-scaled regressor).
-    fraction : float
-        Prior relative standard deviation of every factor.
+        Whitened data rows' derivative in the factors, the law's columns projected out, each
+        column times its factor's prior standard deviation (the prior-scaled regressor).
+    prior : float or ndarray of shape (n_b,)
+        Prior relative standard deviation of each factor.
     quantities : sequence of (str, str)
     delta : ndarray of shape (n_b,)
         ``f̂ - 1``.
-    sigma : float
-        Scale of the data rows' noise (the reduced chi-square's root when above 1; 1 else),
-        already applied in ``Wf``; it is stated, not reapplied.
 
     Returns
     -------
     InertialCombinations
     """
     n_b = Wf.shape[1]
+    prior = np.broadcast_to(np.asarray(prior, dtype=float), (n_b,)).copy()
     _, s, Vt = np.linalg.svd(Wf, full_matrices=True) if Wf.shape[0] else (None, np.zeros(0), np.eye(n_b))
-    s = np.r_[s, np.zeros(n_b - s.size)]
+    s = np.r_[s, np.zeros(n_b - s.size)][:n_b]
     Vt = Vt[:n_b]
     # sign: the largest loading positive (a stable name)
     Vt = Vt * np.sign(Vt[np.arange(n_b), np.argmax(np.abs(Vt), axis=1)])[:, None]
-    return InertialCombinations(quantities=tuple(quantities), fraction=float(fraction), singular_values=s,
-                                directions=Vt, values=Vt @ delta, stderr=fraction / np.sqrt(1.0 + s**2))
+    return InertialCombinations(quantities=tuple(quantities), prior=prior, singular_values=s,
+                                directions=Vt, values=Vt @ (delta / prior), stderr=1.0 / np.sqrt(1.0 + s**2))
 
 
 @dataclass(frozen=True)
@@ -269,8 +296,8 @@ class InertiaEstimate:
         Posterior mean (MAP) of each relative factor (1: nominal).
     stderr : ndarray of shape (n_b,)
         Marginal posterior standard deviation of each factor.
-    fraction : float
-        Prior relative standard deviation.
+    prior : ndarray of shape (n_b,)
+        Prior relative standard deviation of each factor.
     combinations : InertialCombinations
     iterations : int
         Gauss-Newton iterations made.
@@ -279,13 +306,15 @@ class InertiaEstimate:
     quantities: tuple
     factors: np.ndarray
     stderr: np.ndarray
-    fraction: float
+    prior: np.ndarray
     combinations: InertialCombinations
     iterations: int
 
     def to_dict(self) -> dict:
         """RESULT.json's ``inertia``."""
-        return {"mode": "estimate", "prior": {"distribution": "normal", "mean": 1.0, "stderr": self.fraction},
+        return {"mode": "estimate",
+                "prior": {"distribution": "normal, independent", "mean": 1.0,
+                          "stderr": {f"{b}.{q}": float(x) for (b, q), x in zip(self.quantities, self.prior)}},
                 "method": "maximum a posteriori (Gauss-Newton on the law and the factors, Gaussian prior "
                           "from --body-uncertainty); the law's stderr is its marginal posterior one",
                 "factors": {f"{b}.{q}": {"value": float(x), "stderr": float(e)}
@@ -308,7 +337,7 @@ def map_fit(residual, n_law: int, fraction: float, quantities=BODY_QUANTITIES, i
         ``b(f) = A(f) p + noise`` with unit-variance noise.
     n_law : int
         Number of law unknowns.
-    fraction : float
+    fraction : float or ndarray of shape (n_b,)
         Prior relative standard deviation of each factor.
     quantities : sequence of (str, str)
     iterations : int
@@ -329,7 +358,8 @@ def map_fit(residual, n_law: int, fraction: float, quantities=BODY_QUANTITIES, i
     """
     nb = len(quantities)
     f = np.ones(nb)
-    prior_rows = np.hstack([np.zeros((nb, n_law)), np.eye(nb) / fraction])
+    fraction = np.broadcast_to(np.asarray(fraction, dtype=float), (nb,))
+    prior_rows = np.hstack([np.zeros((nb, n_law)), np.diag(1.0 / fraction)])
     A, b = residual(f)
     p = _law_given(A, b)
     it = 0
@@ -344,7 +374,7 @@ def map_fit(residual, n_law: int, fraction: float, quantities=BODY_QUANTITIES, i
         p, df = sol[:n_law], sol[n_law:]
         # a step beyond MAX_PRIOR_SD prior standard deviations is cut back along its direction
         # (the linearisation is not trusted there, and a factor must stay positive)
-        reach = np.max(np.abs(f + df - 1.0)) / (MAX_PRIOR_SD * fraction)
+        reach = np.max(np.abs(f + df - 1.0) / (MAX_PRIOR_SD * fraction))
         if reach > 1.0:
             t = _step_within(f, df, MAX_PRIOR_SD * fraction)
             df = t * df
@@ -378,11 +408,11 @@ def _law_given(A, b):
 
 def _step_within(f, df, bound):
     """The largest ``t`` in (0, 1] with ``|f + t df - 1| <= bound`` for every factor (``f``
-    itself within the bound)."""
+    itself within the bound; ``bound`` scalar or per factor)."""
     t = 1.0
-    for fi, di in zip(f - 1.0, df):
-        if di != 0 and abs(fi + di) > bound:
-            t = min(t, (np.sign(di) * bound - fi) / di)
+    for fi, di, bi in zip(f - 1.0, df, np.broadcast_to(bound, f.shape)):
+        if di != 0 and abs(fi + di) > bi:
+            t = min(t, (np.sign(di) * bi - fi) / di)
     return max(t, 0.0)
 
 

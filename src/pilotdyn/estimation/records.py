@@ -289,9 +289,9 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
         m/s^2, world frame.
     trim : float
         s, start-up discarded in each record.
-    inertia : float, optional
+    inertia : float or ndarray of shape (10,), optional
         ``--inertia estimate``: the prior relative standard deviation of the body's inertial
-        factors (``--body-uncertainty``), estimated with the law (:func:`stack_inertia`);
+        factors (``--body-uncertainty``, ``--collective-uncertainty``), estimated with the law (:func:`stack_inertia`);
         None: the body model as given.
 
     Returns
@@ -352,7 +352,7 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
                                  identifiability=ident, reduced_chi2=chi2, inertia=estimate, stderr_parts=parts)
 
 
-def stack_inertia(mechanisms, kind: str, gravity: np.ndarray, impedances, responses, fraction: float):
+def stack_inertia(mechanisms, kind: str, gravity: np.ndarray, impedances, responses, fraction):
     """The stack of :func:`stack` with the body's inertial factors estimated (``--inertia estimate``).
 
     Record r's impedance, fitted to the forces the nominal body model gives, is
@@ -376,8 +376,8 @@ def stack_inertia(mechanisms, kind: str, gravity: np.ndarray, impedances, respon
         Per record, as for :func:`stack`.
     responses : list of ndarray of shape (6, 10 * n_joints)
         Per record, :attr:`pilotdyn.estimation.impedance.Impedance.response` to the inertial regressor.
-    fraction : float
-        Prior relative standard deviation of every factor.
+    fraction : float or ndarray of shape (10,)
+        Prior relative standard deviation of every factor (or of each).
 
     Returns
     -------
@@ -398,6 +398,7 @@ def stack_inertia(mechanisms, kind: str, gravity: np.ndarray, impedances, respon
     params, _ = parameter_layout(kind)
     keep = np.array([p.name in ("k", "r") for p in params])
     q = BODY_QUANTITIES
+    fraction = np.broadcast_to(np.asarray(fraction, dtype=float), (len(q),))
     pi0 = [inertial_parameters(m) for m in mechanisms]
     A = np.vstack([impedance_design(m, kind, gravity)[0][:, keep] for m in mechanisms])
     y = np.concatenate([v for v, _ in impedances])
@@ -433,7 +434,7 @@ def stack_inertia(mechanisms, kind: str, gravity: np.ndarray, impedances, respon
     Ql = np.linalg.qr(Hl)[0]
     Wf = (Hf - Ql @ (Ql.T @ Hf)) * fraction
     combos = inertial_combinations(Wf, fraction, q, f - 1.0)
-    estimate = InertiaEstimate(quantities=q, factors=f, stderr=np.sqrt(np.diag(cov)[nk:]), fraction=float(fraction),
+    estimate = InertiaEstimate(quantities=q, factors=f, stderr=np.sqrt(np.diag(cov)[nk:]), prior=combos.prior,
                                combinations=combos, iterations=its)
     labels = [p.label for p in params if p.name in ("k", "r")]
     ident = analyse_regressor(Hl, L @ y, x, labels, blocks=0, sigma=1.0)

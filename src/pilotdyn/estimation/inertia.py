@@ -67,6 +67,11 @@ def prior_stderr(body: float, collective: float | None = None, quantities=BODY_Q
         ``--collective-uncertainty``: the collective's mass (a machine part, weighed and swung
         more easily than a segment); default ``body``.
     quantities : sequence of (str, str)
+        (body, quantity) of each factor.
+
+    Returns
+    -------
+    ndarray of shape (n_b,)
     """
     return np.array([collective if (b == "collective" and collective is not None) else body for b, _ in quantities],
                     dtype=float)
@@ -101,8 +106,25 @@ def inertial_parameters(mechanism: Mechanism, factors=None, quantities=BODY_QUAN
 
 def factor_jacobian(mechanism: Mechanism, factors=None, quantities=BODY_QUANTITIES,
                     step: float = FACTOR_STEP) -> np.ndarray:
-    """``d pi / d f`` at ``factors``, shape (10 * n_joints, n_b), by central differences
-    (exact: ``pi`` is at most quadratic in each factor)."""
+    """``d pi / d f`` at ``factors`` by central differences (exact: ``pi`` is at most
+    quadratic in each factor).
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+        The nominal arm on the collective.
+    factors : array_like of shape (n_b,), optional
+        Where (default: all 1).
+    quantities : sequence of (str, str)
+        (body, quantity) of each factor.
+    step : float
+        Relative step.
+
+    Returns
+    -------
+    ndarray of shape (10 * n_joints, n_b)
+        Parameter units (:func:`inertial_parameters`) per unit factor.
+    """
     f0 = np.ones(len(quantities)) if factors is None else np.asarray(factors, dtype=float)
     cols = []
     for j in range(len(quantities)):

@@ -27,11 +27,12 @@ import re
 import shutil
 import signal
 import tempfile
+import tomllib
 from pathlib import Path
 
 from ..errors import ExperimentFileError, OutputError
 
-__all__ = ["atomic_path", "atomic_paths", "check_outputs", "check_output_folder", "read_text",
+__all__ = ["atomic_path", "atomic_paths", "check_outputs", "check_output_folder", "read_text", "read_toml",
            "write_json", "sha256_of", "write_failure"]
 
 #: errno values that mean "the destination cannot take the file" (reported, never a traceback).
@@ -369,6 +370,37 @@ def read_text(path, what: str, error=ExperimentFileError, encoding: str = "utf-8
                 if f.read(8) == b"\x89HDF\r\n\x1a\n":
                     hint = " (it is an HDF5 file)"
         raise error(f"{what} is not UTF-8 text{hint}.") from None
+
+
+def read_toml(path, what: str, error=ExperimentFileError) -> dict:
+    """A TOML file's tables, or ``error`` with one sentence naming ``what``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to read (UTF-8).
+    what : str
+        How the message names the file, e.g. ``"metadata 'meta.toml'"``.
+    error : type
+        Exception class raised on failure (a :class:`~pilotdyn.errors.PilotdynError`
+        subclass).
+
+    Returns
+    -------
+    dict
+        The parsed document.
+
+    Raises
+    ------
+    error
+        If the file cannot be read, is not UTF-8 text (:func:`read_text`) or is not valid
+        TOML (the parser's message, with its line and column).
+    """
+    text = read_text(path, what, error)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what} is not valid TOML ({exc}).") from None
 
 
 def write_json(path, obj) -> None:

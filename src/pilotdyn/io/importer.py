@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -60,7 +59,7 @@ from ..model.sensors import (
 )
 from ..simulation.experiment import Experiment
 from ..toml_text import toml_tables, toml_value
-from .files import read_text
+from .files import read_text, read_toml
 from .schema import BOOLEAN, NUMBER, STRING, Field, Kind, Mismatch, literal_or, one_of, read_table, vector
 from .xsens import read_xsens
 
@@ -181,11 +180,7 @@ def _resolve(meta_path: Path, name: str) -> Path:
 def _read_metadata(path: Path) -> _Metadata:
     """The metadata TOML checked against its schema (``docs/import.md``), files resolved."""
     source = f"metadata '{path}'"
-    text = read_text(path, source, MetadataError)
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MetadataError(f"{source} is not valid TOML ({exc}).") from None
+    doc = read_toml(path, source, MetadataError)
 
     def read(table: str, fields: str | None = None) -> dict:
         return read_table(doc, table, _FIELDS[fields or table], MetadataError, source=source,

@@ -44,7 +44,7 @@ from ..simulation.sensor_errors import (
     white_sigma,
 )
 from ..toml_text import toml_tables, toml_value
-from .files import atomic_path, read_text, write_json
+from .files import atomic_path, read_toml, write_json
 from .importer import global_to_world
 from .xsens import write_xsens
 
@@ -109,11 +109,7 @@ def load_imperfections(spec: str | None) -> Imperfections:
     if spec == "perfect":
         return PERFECT
     where = f"imperfections file '{spec}'"
-    text = read_text(spec, where, ConfigurationError)
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError(f"{where} is not valid TOML ({exc})") from None
+    doc = read_toml(spec, where, ConfigurationError)
     table = doc.get("imperfections", doc)
     if not isinstance(table, dict):
         raise ConfigurationError(f"{where}: [imperfections] must be a table")

@@ -917,15 +917,9 @@ def write_xsens(path, data, *, update_rate_hz: float | None = None,
         ticks = np.round(time * SAMPLE_TIME_FINE_HZ).astype(np.int64) % SAMPLE_TIME_FINE_WRAP
         names.append(_STF)
         cols.append(np.char.mod("%d", ticks))
-    fmt = f"%.{decimals}f"
-    for members, arr in ((_ACC, acc), (_GYR, gyr), (_MAG, mag), (_QUAT, quat)):
-        if arr is None:
-            continue
-        names.extend(members)
-        for k in range(arr.shape[1]):
-            v = arr[:, k]
-            s = np.char.mod(fmt, np.where(np.isfinite(v), v, 0.0))
-            cols.append(np.where(np.isfinite(v), s, "NaN"))
+    more_names, more_cols = _float_columns(((_ACC, acc), (_GYR, gyr), (_MAG, mag), (_QUAT, quat)), decimals)
+    names += more_names
+    cols += more_cols
 
     header = ["// General information: ",
               "//  Written by: pilotdyn (MT Manager 2022 text layout)",
@@ -946,23 +940,31 @@ def write_xsens(path, data, *, update_rate_hz: float | None = None,
     return path
 
 
-def _write_mt4(path: Path, counter, acc, gyr, mag, quat, rate: float, decimals: int) -> Path:
-    """MT Manager 4.x text export (see :func:`write_xsens`, ``layout='mt4'``)."""
-    n = counter.size
-    names = [_COUNTER, *_MT4_EMPTY]
-    cols = [np.char.mod("%05d", counter)] + [np.full(n, "")] * len(_MT4_EMPTY)
+def _float_columns(groups, decimals: int) -> tuple[list[str], list[np.ndarray]]:
+    """Column names and text columns of the channel groups given (``(names, (n, k) or None)``),
+    with ``decimals`` decimals and ``NaN`` where a value is not finite."""
     fmt = f"%.{decimals}f"
-    groups = [(_ACC, acc), (_GYR, gyr), (_MAG, mag)]
-    if quat is not None:
-        groups.append((_MAT, _matrix_columns(quat)))
+    names, cols = [], []
     for members, arr in groups:
         if arr is None:
             continue
         names.extend(members)
         for k in range(arr.shape[1]):
             v = arr[:, k]
-            s = np.char.mod(fmt, np.where(np.isfinite(v), v, 0.0))
-            cols.append(np.where(np.isfinite(v), s, "NaN"))
+            text = np.char.mod(fmt, np.where(np.isfinite(v), v, 0.0))
+            cols.append(np.where(np.isfinite(v), text, "NaN"))
+    return names, cols
+
+
+def _write_mt4(path: Path, counter, acc, gyr, mag, quat, rate: float, decimals: int) -> Path:
+    """MT Manager 4.x text export (see :func:`write_xsens`, ``layout='mt4'``)."""
+    n = counter.size
+    names = [_COUNTER, *_MT4_EMPTY]
+    cols = [np.char.mod("%05d", counter)] + [np.full(n, "")] * len(_MT4_EMPTY)
+    more_names, more_cols = _float_columns(((_ACC, acc), (_GYR, gyr), (_MAG, mag),
+                                            (_MAT, None if quat is None else _matrix_columns(quat))), decimals)
+    names += more_names
+    cols += more_cols
     header = [h.format(rate=f"{rate:.1f}") for h in _MT4_HEADER]
     body = "\n".join("\t".join(row) for row in np.column_stack(cols).tolist())
     with atomic_path(path) as tmp:

@@ -39,7 +39,7 @@ def time_simulate(family: str, runs: int):
                  sample_rate=test.sample_rate, substeps=test.substeps, gravity=test.gravity,
                  progress=False)
         times.append(time.perf_counter() - t)
-    substeps = stable_substeps(mech, law, test.has_gravity, test.sample_rate)
+    substeps = stable_substeps(mech, law, test.gravity, test.sample_rate)
     return statistics.median(times[1:]), substeps
 
 

@@ -22,7 +22,6 @@ import numpy as np
 from pilotdyn.estimation.reconstruction import reconstruct
 from pilotdyn.estimation.records import identify_records
 from pilotdyn.io.scenario import load_scenario
-from pilotdyn.model.mechanism import build_mechanism
 from pilotdyn.progress import progress_bar
 from pilotdyn.simulation.measurement import apply_measurement_noise
 from pilotdyn.simulation.run import run_scenario
@@ -32,11 +31,11 @@ HERE = Path(__file__).resolve().parent
 
 def default_scenarios():
     base = load_scenario(HERE / "cases" / "female-lvo.toml")
-    c0 = base.cockpit.collective
+    c0 = base.model.cockpit.collective
     h = np.asarray(c0.hinge, dtype=float)
     variants = [{}, {"elevation": np.deg2rad(50.0)}, {"hinge": h + [0, 0, 0.06]}, {"hinge": h + [-0.06, 0, 0]}]
-    return [replace(base, model=replace(base.model, cockpit=replace(base.cockpit, collective=replace(c0, **v))))
-            .with_test(excitation=replace(base.excitation, seed=10 + i)) for i, v in enumerate(variants)]
+    return [replace(base, model=replace(base.model, cockpit=replace(base.model.cockpit, collective=replace(c0, **v))))
+            .with_test(excitation=replace(base.test.excitation, seed=10 + i)) for i, v in enumerate(variants)]
 
 
 def main(argv=None):
@@ -63,7 +62,7 @@ def main(argv=None):
     recs = []
     for sc in scenarios:
         ex = run_scenario(sc, progress=False, noise_level="none")
-        recs.append((sc, ex, build_mechanism(sc.segments, sc.cockpit, sc.grip_offset, sc.grip_angle)))
+        recs.append((sc, ex, sc.model.build_mechanism()))
     g = recs[0][1].truth.gravity
     truth = recs[0][1].truth.law
     vals, ses, imp_err = [], [], []
@@ -73,7 +72,7 @@ def main(argv=None):
             bar.update(1)
         motions = []
         for r, (sc, ex, mech) in enumerate(recs):
-            exp = ex if a.level == "none" else apply_measurement_noise(ex, a.level, 1000 * seed + r, sc.noise_cutoff, "all")
+            exp = ex if a.level == "none" else apply_measurement_noise(ex, a.level, 1000 * seed + r, sc.test.noise.cutoff, "all")
             motions.append(reconstruct(mech, exp, gravity=g))
         res = identify_records([m for _, _, m in recs], motions, a.law, g)
         vals.append(res.values)

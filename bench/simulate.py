@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
 import pilotdyn  # noqa: E402
 from pilotdyn.io.scenario import load_preset  # noqa: E402
+from pilotdyn.model.dynamics import gravity_on  # noqa: E402
 from pilotdyn.simulation.experiment import simulate, stable_substeps  # noqa: E402
 
 SECTION = "## Virtual experiment (bench/simulate.py)"
@@ -134,7 +135,7 @@ def markdown(res: dict, info: dict) -> str:
         f"{res['substeps']} RK4 substeps per sample"
         f"{' (automatic)' if sc.test.substeps is None else ''} "
         f"(h = {1e3 / (sc.test.sample_rate * res['substeps']):g} ms), "
-        f"gravity {'on' if sc.test.has_gravity else 'off'}, axes `{sc.test.excitation.axes}`. "
+        f"gravity {'on' if gravity_on(sc.test.gravity) else 'off'}, axes `{sc.test.excitation.axes}`. "
         f"{res['n_steps']} RK4 steps, {res['n_evals']} `constraintDynamics` evaluations. "
         "The mechanism is built outside the timed region; a timed run is one whole "
         "`simulate()` call (seat motion, integration and closure projection, IMU channels).",

@@ -52,12 +52,11 @@ def kernel_times(exp_path: str, counts, runs: int) -> dict:
     from pilotdyn.estimation.reconstruction import reconstruct
     from pilotdyn.io.hdf5 import read_experiment
     from pilotdyn.io.scenario import load_preset
-    from pilotdyn.model.dynamics import gravity_vector
 
     exp = read_experiment(exp_path)
     scenario = load_preset("table9")
     mech = scenario.model.build_mechanism()
-    g = gravity_vector(scenario.gravity)
+    g = scenario.test.gravity
     motion = reconstruct(mech, exp, gravity=g, progress=False)
     out = {n: [] for n in counts}
     for _ in range(runs):

@@ -121,18 +121,19 @@ def test_modes_command_prints_the_linearised_modes(capsys):
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[2:]]
     printed = np.array([[float(r[1]), float(r[2])] for r in rows])
     s = load_preset("table5")
-    expected = np.array([[m.frequency_hz, m.damping_ratio] for m in linearize(mechanism_of(s), s.law, s.test.gravity).modes()])
+    expected = np.array([[m.frequency_hz, m.damping_ratio] for m in linearize(mechanism_of(s), s.test.law, s.test.gravity).modes()])
     assert_allclose(printed, expected, atol=1e-3)
     assert main(["modes"]) == 2
 
 
 def test_noisy_presets_are_table6_with_noise():
     from pilotdyn.io.scenario import load_preset
+    from pilotdyn.model.dynamics import gravity_on
 
     base = load_preset("table6")
     for name, level in (("table14", "low"), ("table16", "high")):
         s = load_preset(name)
-        assert s.noise_level == level and s.noise_seed == 0
-        assert s.law.kind == base.law.kind and s.excitation == base.excitation
-        assert_allclose(s.law.values, base.law.values)
-        assert s.gravity and s.duration == 30.0
+        assert s.test.noise.level == level and s.test.noise.seed == 0
+        assert s.test.law.kind == base.test.law.kind and s.test.excitation == base.test.excitation
+        assert_allclose(s.test.law.values, base.test.law.values)
+        assert gravity_on(s.test.gravity) and s.test.duration == 30.0

@@ -43,22 +43,22 @@ def test_reduced_model_has_the_modes_of_the_constrained_linearisation(name):
     finite-difference linearisation of the constrained forward dynamics (an independent route)."""
     s = short(name)
     mech = mechanism_of(s)
-    law = imposed_law(mech, s.law, s.test.gravity)
-    K, R, M = impedance_of_law(mech, law, gravity_vector(s.gravity))
+    law = imposed_law(mech, s.test.law, s.test.gravity)
+    K, R, M = impedance_of_law(mech, law, s.test.gravity)
     assert np.allclose(K, K.T) and np.all(np.linalg.eigvalsh(K) > 0)
     A = np.block([[np.zeros((2, 2)), np.eye(2)], [-np.linalg.solve(M, K), -np.linalg.solve(M, R)]])
     mine = np.sort_complex(np.linalg.eigvals(A))
-    ref = np.sort_complex(np.linalg.eigvals(linearize(mech, s.law, s.test.gravity).A))
+    ref = np.sort_complex(np.linalg.eigvals(linearize(mech, s.test.law, s.test.gravity).A))
     assert np.allclose(mine, ref, rtol=1e-5)
 
 
 def test_gravity_and_preload_add_a_geometric_stiffness(table6_short):
     s, _ = table6_short
     mech = mechanism_of(s)
-    K0, R0, _ = impedance_of_law(mech, s.law, np.zeros(3))
-    Kg, Rg, _ = impedance_of_law(mech, imposed_law(mech, s.law, gravity_vector(True)), gravity_vector(True))
+    K0, R0, _ = impedance_of_law(mech, s.test.law, np.zeros(3))
+    Kg, Rg, _ = impedance_of_law(mech, imposed_law(mech, s.test.law, gravity_vector(True)), gravity_vector(True))
     N = tangent_map(mech, mech.q0())[:6]
-    assert np.allclose(K0, N.T @ (s.law.stiffness[:, None] * N), rtol=1e-6)   # N^T K N without loads
+    assert np.allclose(K0, N.T @ (s.test.law.stiffness[:, None] * N), rtol=1e-6)   # N^T K N without loads
     assert np.allclose(R0, Rg)
     assert np.max(np.abs(Kg - K0)) > 0.01 * np.max(np.abs(K0))
 

@@ -17,11 +17,11 @@ from pilotdyn.simulation.run import run_scenario
 
 def _postures(name="table12-xyz", duration=6.0):
     s = short(name, duration=duration)
-    c0 = s.cockpit.collective
+    c0 = s.model.cockpit.collective
     h = np.asarray(c0.hinge, dtype=float)
     variants = [{}, {"elevation": np.deg2rad(50.0)}, {"hinge": h + [0, 0, 0.06]}, {"hinge": h + [-0.06, 0, 0]}]
-    return [replace(s, model=replace(s.model, cockpit=replace(s.cockpit, collective=replace(c0, **v))))
-            .with_test(excitation=replace(s.excitation, seed=10 + i)) for i, v in enumerate(variants)]
+    return [replace(s, model=replace(s.model, cockpit=replace(s.model.cockpit, collective=replace(c0, **v))))
+            .with_test(excitation=replace(s.test.excitation, seed=10 + i)) for i, v in enumerate(variants)]
 
 
 @pytest.fixture(scope="module")

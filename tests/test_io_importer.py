@@ -320,7 +320,7 @@ def test_collective_zero_auto_is_accepted(table5_files, tmp_path):
 
 def test_collective_zero_auto_is_the_static_mean(static_record, tmp_path):
     s, time, imus, seat, coll = static_record
-    meta = write_measured(tmp_path, time, imus, seat, coll + 0.2, s.mounts, gravity=STANDARD_GRAVITY,
+    meta = write_measured(tmp_path, time, imus, seat, coll + 0.2, s.model.mounts, gravity=STANDARD_GRAVITY,
                           static="auto", mounting="static")
     _edit(meta, '[collective]\nfile = "cockpit.csv"\n', '[collective]\nfile = "cockpit.csv"\nzero = "auto"\n')
     exp, report = import_with_report(meta)

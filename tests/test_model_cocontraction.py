@@ -23,13 +23,13 @@ def test_the_cocontraction_keeps_the_posture_an_equilibrium():
     s = _with_cc()
     assert np.allclose(s.test.cocontraction, [3, -2, 2, 1.5, 1, -1])
     mech = s.model.build_mechanism()
-    law = imposed_law(mech, s.law, gravity_vector(True), s.test.cocontraction)
-    plain = imposed_law(mech, s.law, gravity_vector(True))
+    law = imposed_law(mech, s.test.law, gravity_vector(True), s.test.cocontraction)
+    plain = imposed_law(mech, s.test.law, gravity_vector(True))
     extra = law.preload - plain.preload
     N = mech.null_space(mech.q0())[:6]
     assert np.max(np.abs(N.T @ extra)) < 1e-12              # self-equilibrated: no load on the dofs
     assert np.linalg.norm(extra) > 1.0
-    exp = run_scenario(s.with_test(excitation=s.excitation.__class__(axes="z", rms_acceleration=1e-9, seed=1)),
+    exp = run_scenario(s.with_test(excitation=s.test.excitation.__class__(axes="z", rms_acceleration=1e-9, seed=1)),
                        progress=False)
     assert np.max(np.abs(exp.truth.q)) < 1e-8                 # q = 0 stays at rest without excitation
     assert np.allclose(exp.truth.law.preload, law.preload)
@@ -42,7 +42,7 @@ def test_the_impedance_carries_the_cocontractions_geometric_stiffness():
     imp = identify_impedance(mech, motion_from_truth(exp))
     d = imp.to_dict(mech, exp.truth.law, exp.truth.gravity)
     assert d["largest_error_percent"] < 0.5
-    K0, _, _ = impedance_of_law(mech, imposed_law(mech, s.law, gravity_vector(True)), gravity_vector(True))
+    K0, _, _ = impedance_of_law(mech, imposed_law(mech, s.test.law, gravity_vector(True)), gravity_vector(True))
     assert np.max(np.abs(imp.stiffness - K0)) > 0.02 * np.max(np.abs(K0))
 
 

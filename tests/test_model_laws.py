@@ -123,7 +123,7 @@ def test_cubic_bias_from_the_scenario_and_kind_conversion():
         "wrist = { k = 99.1, r = 0.991 }", "wrist = { k = 99.1, k3 = 2.0e5, r = 0.991, m0 = { x = 0.1, y = 0.2 } }").replace(
         "elbow = { k = 3.5, r = 0.035 }", "elbow = { k = 3.5, k3 = 1.0e3, r = 0.035 }").replace(
         "shoulder = { k = 4.0, r = 0.040 }", "shoulder = { k = 4.0, k3 = 0.0, r = 0.040 }")
-    law = parse_scenario(text, "test").law
+    law = parse_scenario(text, "test").test.law
     assert law.kind == "cubic-bias"
     assert_allclose(law.coefficient("k3"), [0, 0, 0, 1e3, 2e5, 2e5])
     assert_allclose(law.coefficient("k2"), 0.0)  # left out: zero

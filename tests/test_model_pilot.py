@@ -205,9 +205,9 @@ def test_scenario_names_a_subject_file(tmp_path):
     assert main(["simulate", str(scen), "-o", str(out)]) == 0
     exp = read_experiment(out)
     parsed = parse_scenario(exp.scenario)  # no file needed any more
-    assert parsed.segments.sex == "female" and abs(parsed.segments.height - 1.60) < 1e-12
+    assert parsed.model.segments.sex == "female" and abs(parsed.model.segments.height - 1.60) < 1e-12
     placed = tomllib.loads(subject.read_text())
-    np.testing.assert_allclose(parsed.cockpit.shoulder, placed["cockpit"]["shoulder"])
+    np.testing.assert_allclose(parsed.model.cockpit.shoulder, placed["cockpit"]["shoulder"])
     clash = tmp_path / "clash.toml"
     clash.write_text(text + "\n[subject]\nsex = \"male\"\n")
     with pytest.raises(ScenarioError, match="subject"):

@@ -122,7 +122,7 @@ def test_linearised_modes_and_proportional_damping():
     """
     s = short("table5")
     mech = mechanism_of(s)
-    lin = linearize(mech, s.law, gravity=np.zeros(3))
+    lin = linearize(mech, s.test.law, gravity=np.zeros(3))
     eig = np.linalg.eigvals(lin.A)
     print("poles (1/s):", np.round(eig, 3))
     print("modes:", [(round(m.frequency_hz, 2), round(m.damping_ratio, 3)) for m in lin.modes()])
@@ -140,7 +140,8 @@ def test_linearised_modes_and_proportional_damping():
     # biodynamic feedthrough; the paper's Table 7 has 3.7 and 7.2 Hz (docs/mechanism.md)
     assert np.all((1.0 < natural / (2 * np.pi)) & (natural / (2 * np.pi) < 15.0)), natural / (2 * np.pi)
     # the undamped problem gives the same frequencies
-    undamped = linearize(mech, s.law.__class__(s.law.kind, s.law.values * [1, 0, 1, 0, 1, 0]), gravity=np.zeros(3))
+    law = s.test.law
+    undamped = linearize(mech, law.__class__(law.kind, law.values * [1, 0, 1, 0, 1, 0]), gravity=np.zeros(3))
     f0 = np.sort(np.abs(np.linalg.eigvals(undamped.A)))[::2] / (2 * np.pi)
     assert_allclose(f0, natural / (2 * np.pi), rtol=1e-4)
 
@@ -148,14 +149,14 @@ def test_linearised_modes_and_proportional_damping():
 def test_gravity_preload_holds_the_initial_configuration():
     s = short("table6", duration=1.0)
     mech = mechanism_of(s)
-    quiet = replace(s.excitation, rms_acceleration=1e-12)
-    exp = simulate(mech, s.law, quiet, s.mounts, duration=1.0, sample_rate=200.0, gravity=gravity_vector(True),
+    quiet = replace(s.test.excitation, rms_acceleration=1e-12)
+    exp = simulate(mech, s.test.law, quiet, s.model.mounts, duration=1.0, sample_rate=200.0, gravity=gravity_vector(True),
                    progress=False)
     assert np.max(np.abs(exp.truth.q)) < 1e-9
     m0 = equilibrium_preload(mech, gravity_vector(True))
     assert_allclose(exp.truth.law.preload, m0)
     # without the preload the arm sags
-    exp0 = simulate(mech, s.law.with_preload(np.zeros(6)), quiet, s.mounts, duration=1.0,
+    exp0 = simulate(mech, s.test.law.with_preload(np.zeros(6)), quiet, s.model.mounts, duration=1.0,
                     sample_rate=200.0, gravity=np.zeros(3), progress=False)
     assert np.max(np.abs(exp0.truth.q)) < 1e-9
 
@@ -191,11 +192,11 @@ def test_default_step_is_accurate():
     s = short("table6", duration=3.0)
     mech = mechanism_of(s)
     kw = dict(duration=3.0, sample_rate=200.0, gravity=s.test.gravity, progress=False)
-    coarse = simulate(mech, s.law, s.excitation, s.mounts, **kw)
+    coarse = simulate(mech, s.test.law, s.test.excitation, s.model.mounts, **kw)
     from pilotdyn.simulation.experiment import stable_substeps
 
-    n = stable_substeps(mech, s.law, s.test.gravity, 200.0)
-    fine = simulate(mech, s.law, s.excitation, s.mounts, substeps=4 * n, **kw)
+    n = stable_substeps(mech, s.test.law, s.test.gravity, 200.0)
+    fine = simulate(mech, s.test.law, s.test.excitation, s.model.mounts, substeps=4 * n, **kw)
     scale = np.abs(fine.truth.q).max()
     assert np.abs(coarse.truth.q - fine.truth.q).max() < 2.5e-4 * scale
 
@@ -211,13 +212,16 @@ def test_stable_for_60_s_of_excitation():
 
 def test_gravity_is_a_vector_in_the_library():
     """One gravity type: (3,) m/s^2 in the world frame; the on/off switch is the file's."""
-    from pilotdyn.model.dynamics import imposed_law
+    from pilotdyn.model.dynamics import gravity_on, imposed_law
     from pilotdyn.simulation.experiment import stable_substeps
 
     s = short("table6")
     mech = mechanism_of(s)
     assert_allclose(s.test.gravity, gravity_vector(True)) and s.test.gravity[2] < 0
+    assert gravity_on(s.test.gravity) and not gravity_on(short("table5").test.gravity)
+    assert not hasattr(s, "gravity") and not hasattr(s.test, "has_gravity")   # no bool beside the vector
     for call in (lambda: imposed_law(mech, s.test.law, True),
+                 lambda: gravity_on(True),
                  lambda: linearize(mech, s.test.law, False),
                  lambda: stable_substeps(mech, s.test.law, True, 200.0)):
         with pytest.raises(TypeError, match=r"gravity must be a vector of shape \(3,\)"):

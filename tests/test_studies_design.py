@@ -23,9 +23,9 @@ def test_design_determines_what_one_record_cannot(tmp_path):
     assert [f.name for f in files] == ["record-1.toml", "record-2.toml", "record-3.toml", "design.json"]
     rec = load_scenario(files[0])                   # a complete scenario simulate accepts
     c = d.chosen[0]
-    assert np.isclose(rec.cockpit.collective.elevation, c.elevation)
-    assert np.allclose(rec.cockpit.collective.hinge, c.hinge)
-    assert rec.law.kind == s.law.kind and np.allclose(rec.law.values, s.law.values)
+    assert np.isclose(rec.model.cockpit.collective.elevation, c.elevation)
+    assert np.allclose(rec.model.cockpit.collective.hinge, c.hinge)
+    assert rec.test.law.kind == s.test.law.kind and np.allclose(rec.test.law.values, s.test.law.values)
     seeds = {tomllib.loads(f.read_text())["excitation"]["seed"] for f in files[:3]}
     assert len(seeds) == 3
     # the folder is never overwritten

@@ -56,7 +56,7 @@ def test_subspace_poles_agree_with_the_linearised_mechanism(table6_identified):
     ident = modes_of_response(exp.seat_acceleration[keep, 2], exp.collective_angle[keep], exp.sample_rate)
     measured = poles_of_response(exp.seat_acceleration[keep, 2], exp.collective_angle[keep], exp.sample_rate)
     assert measured == [(p.frequency_hz, p.damping_ratio) for p in ident.poles]
-    lin = [m for m in linearize(mech, s.law, s.test.gravity).modes() if m.damping_ratio < 1.0]
+    lin = [m for m in linearize(mech, s.test.law, s.test.gravity).modes() if m.damping_ratio < 1.0]
     print("N4SID", ident.poles, "order", ident.order, ident.singular_values[:5], "linearised", lin)
     assert len(lin) == 2 and lin[1].frequency_hz > 10.0
     assert ident.order_source == "Hankel singular values" and ident.order <= 3 and ident.decimation >= 2
@@ -196,7 +196,7 @@ def test_multi_axis_validation_uses_every_axis_against_the_linearised_mechanism(
     s, exp, mech, v = xyz_validated
     assert not v.diverged and v.axes == ("x", "y", "z")
     assert v.frf_data.shape == v.frf_model.shape == (v.frequency_hz.size, 3)
-    lin = linearize(mech, s.law, s.test.gravity)
+    lin = linearize(mech, s.test.law, s.test.gravity)
     f = v.frequency_hz
     sel = (f > 0.5) & (f < 8.0) & (v.coherence > 0.95)
     assert sel.sum() > 25                     # of 38 bins (0.2 Hz resolution)

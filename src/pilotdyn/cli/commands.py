@@ -43,6 +43,7 @@ def cmd_simulate(args) -> int:
         Exit status.
     """
     from ..io.hdf5 import write_experiment
+    from ..model.dynamics import gravity_on
     from ..simulation.measurement import apply_measurement_noise
     from ..simulation.run import run_scenario
 
@@ -66,7 +67,7 @@ def cmd_simulate(args) -> int:
             plot_sensor_positions(exact, exp, staged[1])
     t = exp.truth
     print(f"{args.output}: {exp.time.size} samples at {exp.sample_rate:g} Hz, "
-          f"law {t.law.kind}, gravity {'on' if scenario.test.has_gravity else 'off'}, "
+          f"law {t.law.kind}, gravity {'on' if gravity_on(scenario.test.gravity) else 'off'}, "
           f"largest closure violation {t.closure_violation[0]:.1e} m / {t.closure_violation[1]:.1e} rad")
     return 0
 
@@ -84,6 +85,7 @@ def cmd_modes(args) -> int:
     int
         Exit status.
     """
+    from ..model.dynamics import gravity_on
     from ..model.linearization import linearize
     from ..model.mechanism import COORDINATES
 
@@ -92,7 +94,7 @@ def cmd_modes(args) -> int:
     mech = scenario.model.build_mechanism()
     lin = linearize(mech, test.law, test.gravity)
     poles = np.linalg.eigvals(lin.A)
-    print(f"{scenario.source}: law {test.law.kind}, gravity {'on' if test.has_gravity else 'off'}, "
+    print(f"{scenario.source}: law {test.law.kind}, gravity {'on' if gravity_on(test.gravity) else 'off'}, "
           f"linearised about the initial configuration, independent coordinates "
           f"{', '.join(COORDINATES[i] for i in lin.independent)}")
     print(f"{'mode':<6}{'natural, Hz':>12}{'damping':>10}   poles, 1/s")
@@ -159,14 +161,14 @@ def _study_law(law, scenario, source) -> str:
     imposed one (the study reports errors against it)."""
     from ..model.laws import parameter_layout
 
-    imposed = scenario.law.kind
+    imposed = scenario.test.law.kind
     if law is None:
         if imposed.startswith("lvo"):
             raise PilotdynError(f"{source}: the imposed law is {imposed}: give --law lvo or lvo-bias "
                                 f"(the default lvi-bias cannot be compared with an orthotropic law)")
         law = "lvi-bias"
     params, _ = parameter_layout(law)
-    missing = [p.label for p in params if p.name != "m0" and scenario.law.parameter_value(p) is None]
+    missing = [p.label for p in params if p.name != "m0" and scenario.test.law.parameter_value(p) is None]
     if missing:
         raise PilotdynError(f"{source}: law {law} cannot be compared with the imposed {imposed} "
                             f"({', '.join(missing)} have no single imposed value); give --law "

@@ -38,7 +38,7 @@ import numpy as np
 from scipy.linalg import block_diag, cholesky
 
 from ..errors import PilotdynError
-from ..model.dynamics import equilibrium_preload
+from ..model.dynamics import equilibrium_preload, gravity_on
 from ..model.laws import JointLaw, parameter_layout
 from ..model.mechanism import N_LAW, Mechanism
 from .identifiability import Identifiability, analyse_regressor
@@ -113,7 +113,7 @@ def impedance_design(mechanism: Mechanism, kind: str, gravity: np.ndarray):
     is_r = np.array([p.name == "r" for p in params])
     A[:3, is_k] = rows[:, is_k]
     A[3:, is_r] = rows[:, is_r]
-    m0 = equilibrium_preload(mechanism, gravity) if np.any(gravity != 0) else np.zeros(N_LAW)
+    m0 = equilibrium_preload(mechanism, gravity) if gravity_on(gravity) else np.zeros(N_LAW)
     base = kind.removesuffix("-bias")
     geo = JointLaw(base, np.zeros(len(parameter_layout(base)[0]))).with_preload(m0)
     Kg, _, _ = impedance_of_law(mechanism, geo, gravity)

@@ -117,15 +117,6 @@ class Scenario:
     model_error : ModelError or None
         ``[model_error]``: how the true body of the simulation differs from ``model``, the
         nominal one (:mod:`pilotdyn.model.model_error`); None: the simulation uses ``model``.
-
-    Notes
-    -----
-    ``segments``, ``cockpit``, ``grip_offset``, ``grip_angle``, ``mounts`` (of the model)
-    and ``excitation``, ``law``, ``duration``, ``sample_rate``, ``substeps``, ``noise_level``,
-    ``noise_seed``, ``noise_cutoff``, ``noise_channels`` (of the test) are read-only aliases
-    kept while the code written against the former flat record is moved to
-    ``scenario.model`` / ``scenario.test``; ``gravity`` is the former bool
-    (``scenario.test.gravity`` is the vector). New code uses ``model`` and ``test``.
     """
 
     name: str
@@ -155,23 +146,6 @@ class Scenario:
             The stored ``text`` is kept as it is (it describes the file the scenario came from).
         """
         return replace(self, test=replace(self.test, **changes))
-
-    # --- read-only aliases of the former flat record (see Notes) ---
-    segments = property(lambda self: self.model.segments)
-    cockpit = property(lambda self: self.model.cockpit)
-    grip_offset = property(lambda self: self.model.grip_offset)
-    grip_angle = property(lambda self: self.model.grip_angle)
-    mounts = property(lambda self: self.model.mounts)
-    excitation = property(lambda self: self.test.excitation)
-    law = property(lambda self: self.test.law)
-    duration = property(lambda self: self.test.duration)
-    sample_rate = property(lambda self: self.test.sample_rate)
-    substeps = property(lambda self: self.test.substeps)
-    gravity = property(lambda self: self.test.has_gravity)
-    noise_level = property(lambda self: self.test.noise.level)
-    noise_seed = property(lambda self: self.test.noise.seed)
-    noise_cutoff = property(lambda self: self.test.noise.cutoff)
-    noise_channels = property(lambda self: self.test.noise.channels)
 
 
 SUBJECT_TABLES = ("subject", "arm", "cockpit")

@@ -16,7 +16,7 @@ from ..checks import check_gravity
 from .laws import JointLaw
 from .mechanism import N_LAW, STANDARD_GRAVITY, Mechanism
 
-__all__ = ["Dynamics", "gravity_vector", "equilibrium_preload", "imposed_law", "forward_dynamics",
+__all__ = ["Dynamics", "gravity_vector", "gravity_on", "equilibrium_preload", "imposed_law", "forward_dynamics",
            "self_equilibrated"]
 
 
@@ -38,6 +38,23 @@ def gravity_vector(on) -> np.ndarray:
     if isinstance(on, (bool, np.bool_)):
         return np.array([0.0, 0.0, -STANDARD_GRAVITY]) if on else np.zeros(3)
     return np.array(on, dtype=float).reshape(3)
+
+
+def gravity_on(gravity) -> bool:
+    """Whether a gravity vector is on (not zero): the library's one "with gravity?" test.
+
+    Parameters
+    ----------
+    gravity : array_like of shape (3,)
+        m/s^2, world frame (``docs/conventions.md``).
+
+    Returns
+    -------
+    bool
+        True when any component is non-zero; the printed "gravity on/off" and the choice of
+        the ``-bias`` laws (a preload to identify) follow it.
+    """
+    return bool(np.any(check_gravity(gravity) != 0.0))
 
 
 

@@ -57,7 +57,7 @@ def check_record_memory(scenario) -> None:
     Parameters
     ----------
     scenario : pilotdyn.io.scenario.Scenario
-        Its ``duration`` (s) and ``sample_rate`` (Hz).
+        Its test's ``duration`` (s) and ``sample_rate`` (Hz).
 
     Raises
     ------
@@ -67,13 +67,14 @@ def check_record_memory(scenario) -> None:
     """
     from ..errors import ScenarioError
 
-    need = record_memory(scenario.duration, scenario.sample_rate)
+    test = scenario.test
+    need = record_memory(test.duration, test.sample_rate)
     have = available_memory()
     if have is not None and need > have:
-        raise ScenarioError(f"{scenario.source}: duration {scenario.duration:g} s at {scenario.sample_rate:g} Hz "
+        raise ScenarioError(f"{scenario.source}: duration {test.duration:g} s at {test.sample_rate:g} Hz "
                             f"needs about {need / 1e9:.3g} GB of memory, more than the {have / 1e9:.3g} GB "
                             f"available; shorten duration (at most about "
-                            f"{have / BYTES_PER_SAMPLE / scenario.sample_rate:.3g} s here)")
+                            f"{have / BYTES_PER_SAMPLE / test.sample_rate:.3g} s here)")
 
 
 def run_scenario(scenario, progress: bool | None = None, noise_level=None,

@@ -62,8 +62,3 @@ class VibrationTest:
             raise ScenarioError(f"gravity must be a finite vector of 3 components (m/s^2), got {self.gravity!r}")
         g.flags.writeable = False
         object.__setattr__(self, "gravity", g)
-
-    @property
-    def has_gravity(self) -> bool:
-        """Whether gravity is on (a non-zero :attr:`gravity`)."""
-        return bool(np.any(self.gravity != 0.0))

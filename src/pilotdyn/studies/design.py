@@ -40,9 +40,8 @@ from ..errors import ConfigurationError, PilotdynError
 from ..estimation.impedance import identify_impedance, impedance_of_law
 from ..estimation.reconstruction import reconstruct
 from ..estimation.records import impedance_design
-from ..model.dynamics import gravity_vector, imposed_law
-from ..model.laws import parameter_layout
-from ..model.mechanism import build_mechanism
+from ..model.dynamics import imposed_law
+from ..model.laws import JointLaw, parameter_layout
 from ..simulation.measurement import apply_measurement_noise
 from ..simulation.run import run_scenario
 
@@ -152,6 +151,12 @@ def _angles(mech) -> tuple[float, float]:
     return float(np.rad2deg(np.arccos(np.clip(xu @ xf, -1, 1)))), float(np.rad2deg(pose.wrist_bend))
 
 
+def _law_as(law: JointLaw, kind: str) -> JointLaw:
+    """The scenario's imposed ``law`` in the family of ``kind`` (the law identified), or as it is."""
+    base = kind.removesuffix("-bias")
+    return law if law.kind.removesuffix("-bias") == base else law.as_kind(base)
+
+
 def candidates(scenario, kind: str, place_pilot_check: bool = True, progress=None) -> list[Candidate]:
     """The reachable and plausible collective positions around the scenario's (module docstring).
 
@@ -179,8 +184,9 @@ def candidates(scenario, kind: str, place_pilot_check: bool = True, progress=Non
     subj = doc.get("subject", {})
     placed = place_pilot_check and "mass" in subj
     pilot = build_pilot(pilot_subject(subj.get("sex", "male"), subj.get("height", 1.75), subj["mass"])) if placed else None
-    g = gravity_vector(scenario.gravity)
-    c0 = scenario.cockpit.collective
+    model, test = scenario.model, scenario.test
+    g = test.gravity
+    c0 = model.cockpit.collective
     grid = [(np.deg2rad(e), np.asarray(c0.hinge, dtype=float) + np.asarray(d)) for e in ELEVATIONS_DEG
             for d in HINGE_OFFSETS]
     out = []
@@ -196,10 +202,10 @@ def candidates(scenario, kind: str, place_pilot_check: bool = True, progress=Non
                                            "elevation_deg": round(float(np.rad2deg(elevation)), 9)}
         note = ""
         try:
-            cockpit = replace(scenario.cockpit, collective=coll)
+            cockpit = replace(model.cockpit, collective=coll)
             if placed:
                 placement = place_pilot(pilot, replace(FullCockpit(), collective=coll),
-                                        grip_angle=scenario.grip_angle)
+                                        grip_angle=model.grip_angle)
                 left = [n for n in placement.at_limit if n.startswith("left_")]
                 if left:
                     continue
@@ -210,19 +216,16 @@ def candidates(scenario, kind: str, place_pilot_check: bool = True, progress=Non
                 cockpit = Cockpit(shoulder=np.asarray(placed_doc["cockpit"]["shoulder"]),
                                   elbow_hint=np.asarray(placed_doc["cockpit"]["elbow_hint"]), collective=coll)
                 note = "pilot placed again (place_pilot)"
-            sc = replace(scenario, model=replace(scenario.model, cockpit=cockpit,
-                                                 grip_offset=tables.get("arm", {}).get("grip_offset",
-                                                                                       scenario.grip_offset)))
-            mech = build_mechanism(sc.segments, sc.cockpit, sc.grip_offset, sc.grip_angle)
+            grip_offset = tables.get("arm", {}).get("grip_offset", model.grip_offset)
+            sc = replace(scenario, model=replace(model, cockpit=cockpit, grip_offset=grip_offset))
+            mech = sc.model.build_mechanism()
         except (ConfigurationError, PilotdynError):
             continue
         elbow, wrist = _angles(mech)
         if not (20.0 <= elbow <= 140.0 and wrist <= 70.0):              # elbow flexion, wrist bend
             continue
         A, known, _ = impedance_design(mech, kind, g)
-        law = imposed_law(mech, scenario.law.as_kind(kind.removesuffix("-bias"))
-                          if scenario.law.kind.removesuffix("-bias") != kind.removesuffix("-bias") else scenario.law,
-                          g)
+        law = imposed_law(mech, _law_as(test.law, kind), g)
         K, R, _ = impedance_of_law(mech, law, g)
         iu = np.triu_indices(2)
         out.append(Candidate(float(elevation), hinge, sc, tables, A, known, np.r_[K[iu], R[iu]], elbow, wrist, note))
@@ -320,15 +323,14 @@ def design_records(scenario, kind: str, n_records: int, level="low", seed: int =
     params, _ = parameter_layout(kind)
     keep = np.array([p.name in ("k", "r") for p in params])
     shared = tuple(p for p in params if p.name in ("k", "r"))
-    law = scenario.law if scenario.law.kind.removesuffix("-bias") == kind.removesuffix("-bias") else \
-        scenario.law.as_kind(kind.removesuffix("-bias"))
+    law = _law_as(scenario.test.law, kind)
     prior = np.array([law.parameter_value(p) for p in shared])
     if np.any(prior <= 0):
         raise PilotdynError("the scenario's law must give every stiffness and damping a positive value (the prior)")
     # the reference covariance: one noisy draw of the scenario's own record
     exact = run_scenario(scenario, progress=progress, noise_level="none")
-    mech0 = build_mechanism(scenario.segments, scenario.cockpit, scenario.grip_offset, scenario.grip_angle)
-    noisy = apply_measurement_noise(exact, level, seed, scenario.noise_cutoff, "all")
+    mech0 = scenario.model.build_mechanism()
+    noisy = apply_measurement_noise(exact, level, seed, scenario.test.noise.cutoff, "all")
     imp = identify_impedance(mech0, reconstruct(mech0, noisy, gravity=exact.truth.gravity))
     iu = np.triu_indices(2)
     g = exact.truth.gravity
@@ -337,7 +339,8 @@ def design_records(scenario, kind: str, n_records: int, level="low", seed: int =
     ref_cov = imp.covariance
     cands = candidates(scenario, kind, place_pilot_check, progress)
     F = [_information(c, keep, prior, ref_imp, ref_cov) for c in cands]
-    own = _information(Candidate(scenario.cockpit.collective.elevation, np.asarray(scenario.cockpit.collective.hinge),
+    c0 = scenario.model.cockpit.collective
+    own = _information(Candidate(c0.elevation, np.asarray(c0.hinge),
                                  scenario, {}, *impedance_design(mech0, kind, g)[:2], ref_imp, 0, 0),
                        keep, prior, ref_imp, ref_cov)
     n = min(n_records, len(cands))

@@ -106,9 +106,9 @@ def run_law_choice(family: str, level="none", seed: int = 1, duration: float = 1
     from .noise_study import noise_weights
 
     s = load_preset("table6")
-    s = s.with_test(duration=duration, law=study_law(family), excitation=replace(s.excitation, seed=seed))
+    s = s.with_test(duration=duration, law=study_law(family), excitation=replace(s.test.excitation, seed=seed))
     exact = run_scenario(s, progress=False, noise_level="none")
-    exp = apply_measurement_noise(exact, level, seed, s.noise_cutoff, "arm-pose")
+    exp = apply_measurement_noise(exact, level, seed, s.test.noise.cutoff, "arm-pose")
     mech = s.model.build_mechanism()
     noisy = level not in ("none", 0, 0.0)
     weights = noise_weights(exp, level) if noisy else ReconstructionWeights()

@@ -348,7 +348,7 @@ def run_noise_study(level, seeds=20, duration: float | None = None, preload: str
         if bar is not None:
             bar.close()
     return NoiseStudyResult(name=name, title=title or f"Noisy study, level {level}", level=level,
-                            epsilon=eps, seeds=seed_list, duration=scenario.duration, preload=preload,
+                            epsilon=eps, seeds=seed_list, duration=scenario.test.duration, preload=preload,
                             weights=weights, rows=_statistics(results, level), per_seed=tuple(results),
                             channels=channels if isinstance(channels, str) else ",".join(channels),
                             rate_crossover_hz=rate_crossover_hz)

@@ -51,6 +51,7 @@ from ..estimation.identification import (
 )
 from ..estimation.power_balance import joint_power
 from ..estimation.reconstruction import Motion
+from ..model.dynamics import gravity_on
 from ..model.laws import LAW_KINDS, NON_NEGATIVE, JointLaw, kind_of, law_family, parameter_layout
 from ..model.mechanism import N_LAW, Mechanism
 from ..simulation.experiment import Experiment, measured_seat_motion, simulate
@@ -157,7 +158,7 @@ def default_candidates(gravity: np.ndarray) -> tuple[str, ...]:
     tuple of str
         E.g. ``('lvi-bias', 'lvo-bias', 'cubic-bias', 'cubic-ortho-bias', ...)``.
     """
-    with_preload = bool(np.any(check_gravity(gravity) != 0.0))
+    with_preload = gravity_on(gravity)
     return tuple(kind_of(f, iso, with_preload) for f in ("lv", "cubic", "exp", "drag") for iso in (True, False))
 
 

@@ -68,7 +68,7 @@ def test_import_estimates_the_clock_offset_and_the_mounting(short_set):
     assert report.gyro_bias and exp.source == "xsens"
 
 
-def test_cli_export_measured_refuses_to_overwrite(short_set, tmp_path):
+def test_cli_export_measured_refuses_to_overwrite(short_set, tmp_path, capsys):
     exp, out = short_set
     from pilotdyn.io.hdf5 import write_experiment
 
@@ -80,7 +80,12 @@ def test_cli_export_measured_refuses_to_overwrite(short_set, tmp_path):
     assert (tmp_path / "a" / "metadata.toml").read_bytes() == before
     bad = tmp_path / "imp.toml"
     bad.write_text("[imperfections]\ngyro_noise = 1.0\n")
+    capsys.readouterr()
     assert main(["export-measured", str(h5), "-o", str(tmp_path / "b"), "--imperfections", str(bad)]) == 2
+    assert f"imperfections file '{bad}': unknown field 'gyro_noise' (known: " in capsys.readouterr().err
+    bad.write_text("[imperfections]\ndropped_packets = -2\n")
+    assert main(["export-measured", str(h5), "-o", str(tmp_path / "b"), "--imperfections", str(bad)]) == 2
+    assert f"imperfections file '{bad}': field dropped_packets must be at least 0, got -2" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
 
 

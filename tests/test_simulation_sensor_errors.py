@@ -11,6 +11,7 @@ from pilotdyn.errors import ConfigurationError
 from pilotdyn.model.sensors import ImuMount
 from pilotdyn.simulation.sensor_errors import (
     DEG,
+    PERFECT,
     REALISTIC,
     dropped_packets,
     fusion_orientation,
@@ -123,10 +124,25 @@ def test_quantiser_error_is_uniform_within_half_a_step():
 
 
 def test_imperfections_from_mapping_checks_fields():
-    imp = imperfections_from_mapping({"gyro_noise_density_dps": 0.05, "dropped_packets": 2})
+    imp = imperfections_from_mapping({"gyro_noise_density_dps": 0.05, "dropped_packets": 2, "acc_bias": 1})
     assert imp.gyro_noise_density_dps == 0.05 and imp.dropped_packets == 2
-    assert imp.acc_bias == REALISTIC.acc_bias
-    with pytest.raises(ConfigurationError, match="unknown field 'gyro_noise'"):
-        imperfections_from_mapping({"gyro_noise": 1.0})
-    with pytest.raises(ConfigurationError, match="non-negative number"):
-        imperfections_from_mapping({"acc_bias": -1.0})
+    assert imp.acc_bias == 1.0 and type(imp.acc_bias) is float  # an integer is a number
+    assert imp.acc_noise_density == REALISTIC.acc_noise_density
+    assert imperfections_from_mapping({}, PERFECT) == PERFECT
+
+
+@pytest.mark.parametrize("values, message", [
+    ({"gyro_noise": 1.0}, "unknown field 'gyro_noise' (known: gyro_noise_density_dps, "),
+    ({"acc_bias": -1.0}, "field acc_bias must be at least 0, got -1.0"),
+    ({"acc_bias": float("nan")}, "field acc_bias must be a finite number, got nan"),
+    ({"acc_bias": "0.1"}, "field acc_bias must be a finite number, got '0.1'"),
+    ({"dropped_packets": 2.0}, "field dropped_packets must be an integer, got 2.0"),
+    ({"collective_bits": -1}, "field collective_bits must be at least 0, got -1"),
+    ({"exact_orientation": 1}, "field exact_orientation must be true or false, got 1"),
+    ({"daq_rate_hz": 0.0}, "field daq_rate_hz must be positive, got 0.0"),
+    ({"bias_time_constant": 0}, "field bias_time_constant must be positive, got 0"),
+])
+def test_imperfections_from_mapping_names_the_source_and_the_field(values, message):
+    with pytest.raises(ConfigurationError) as err:
+        imperfections_from_mapping(values, source="imperfections file 'rig.toml'")
+    assert str(err.value).startswith(f"imperfections file 'rig.toml': {message}")

@@ -60,7 +60,7 @@ from ..model.sensors import (
 from ..simulation.experiment import Experiment
 from ..toml_text import toml_tables, toml_value
 from .files import read_text, read_toml
-from .schema import BOOLEAN, NUMBER, STRING, Field, Kind, Mismatch, literal_or, one_of, read_table, vector
+from ..schema import BOOLEAN, NUMBER, STRING, Field, Kind, Mismatch, literal_or, one_of, read_table, vector
 from .xsens import read_xsens
 
 __all__ = ["MetadataError", "MeasuredDataError", "ImportReport", "read_cockpit_csv",

@@ -29,7 +29,7 @@ from ..simulation.excitation import SeatExcitation
 from ..simulation.measurement import NOISE_CHANNEL_SETS, MeasurementNoise
 from ..simulation.vibration import VibrationTest
 from ..toml_text import toml_tables, toml_value
-from .schema import (ANY, BOOLEAN, INTEGER, NUMBER, STRING, Field, Kind, Mismatch, check_value, one_of,
+from ..schema import (ANY, BOOLEAN, INTEGER, NUMBER, STRING, Field, Kind, Mismatch, check_value, one_of,
                      read_table, vector)
 
 __all__ = ["Scenario", "load_scenario", "parse_scenario", "load_body_model", "parse_body_model",

@@ -23,12 +23,13 @@ The figures of :data:`REALISTIC` and where they come from: ``docs/measured.md`` 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from ..errors import ConfigurationError
 from ..model.sensors import ImuMount
+from ..schema import BOOLEAN, INTEGER, NUMBER, Field, read_table
 
 __all__ = ["Imperfections", "REALISTIC", "PERFECT", "imperfections_from_mapping",
            "inertial_errors", "fusion_orientation", "perturbed_mount", "dropped_packets",
@@ -146,14 +147,32 @@ REALISTIC = Imperfections(
 PERFECT = Imperfections(exact_orientation=True)
 
 
+#: Fields of :class:`Imperfections` that must be > 0 (the rates, and the drift's correlation
+#: time, which divides); the other numbers are >= 0.
+_POSITIVE_FIELDS = ("xsens_rate_hz", "daq_rate_hz", "bias_time_constant")
+
+
+def _imperfection_field(name: str, default) -> Field:
+    """The schema of one :class:`Imperfections` field, defaulting to ``default``."""
+    if isinstance(default, bool):
+        return Field(BOOLEAN, default)
+    if name in _POSITIVE_FIELDS:
+        return Field(NUMBER, default, positive=True)
+    return Field(INTEGER if isinstance(default, int) else NUMBER, default, minimum=0)
+
+
 def imperfections_from_mapping(values: dict, base: Imperfections = REALISTIC,
                                source: str = "imperfections") -> Imperfections:
     """``base`` with the fields that ``values`` gives replaced (e.g. a TOML table).
 
+    The table is read by :func:`pilotdyn.schema.read_table`, so its messages have the form
+    of the scenario's: ``SOURCE: field acc_bias must be at least 0, got -1.0``.
+
     Parameters
     ----------
     values : dict
-        Field name -> number (or bool for ``exact_orientation``); see :class:`Imperfections`.
+        Field name -> number (an integer for ``dropped_packets`` and ``collective_bits``,
+        true or false for ``exact_orientation``); see :class:`Imperfections`.
     base : Imperfections
         Defaults of the fields not given.
     source : str
@@ -166,27 +185,12 @@ def imperfections_from_mapping(values: dict, base: Imperfections = REALISTIC,
     Raises
     ------
     ConfigurationError
-        Unknown field, wrong type, negative value.
+        Naming ``source`` and the field: unknown field, wrong type (a number that is not
+        finite, an integer written as a float), a negative value, a rate or the bias time
+        constant not positive.
     """
-    known = {f.name: f for f in fields(Imperfections)}
-    out = {}
-    for key, value in values.items():
-        if key not in known:
-            raise ConfigurationError(f"{source}: unknown field {key!r} (known: {', '.join(known)})")
-        default = getattr(base, key)
-        if isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise ConfigurationError(f"{source}: field {key} must be true or false, got {value!r}")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                or value < 0:
-            raise ConfigurationError(f"{source}: field {key} must be a non-negative number, got {value!r}")
-        elif isinstance(default, int) and value != int(value):
-            raise ConfigurationError(f"{source}: field {key} must be an integer, got {value!r}")
-        out[key] = type(default)(value)
-    result = replace(base, **out)
-    if result.xsens_rate_hz <= 0 or result.daq_rate_hz <= 0:
-        raise ConfigurationError(f"{source}: xsens_rate_hz and daq_rate_hz must be positive")
-    return result
+    schema = {f.name: _imperfection_field(f.name, getattr(base, f.name)) for f in fields(Imperfections)}
+    return Imperfections(**read_table(values, "", schema, ConfigurationError, source=source))
 
 
 def white_sigma(density: float, rate_hz: float) -> float:

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PilotdynError, Terminated
-from ..io.schema import INTEGER, NUMBER, STRING, Field, Kind, Mismatch, check_value, one_of, read_table, vector
+from ..schema import INTEGER, NUMBER, STRING, Field, Kind, Mismatch, check_value, one_of, read_table, vector
 
 __all__ = ["Study", "StudyError", "load_study", "parse_study", "study_cases", "run_case", "run_cases",
            "run_study", "read_results", "simulation_key", "MOTIONS", "DRAW_KINDS", "StudyRun"]

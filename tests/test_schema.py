@@ -5,8 +5,8 @@ import math
 import pytest
 
 from pilotdyn.errors import PilotdynError
-from pilotdyn.io.schema import (BOOLEAN, INTEGER, NUMBER, STRING, Field, check_value, literal_or, one_of,
-                                read_table, vector)
+from pilotdyn.schema import (BOOLEAN, INTEGER, NUMBER, STRING, Field, check_value, literal_or, one_of,
+                             read_table, vector)
 
 
 class _Error(PilotdynError):

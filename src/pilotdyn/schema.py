@@ -1,15 +1,19 @@
 """One checker for the tables of the TOML files pilotdyn reads.
 
 The scenario file (:mod:`pilotdyn.io.scenario`, ``docs/scenario.md``), the import metadata
-(:mod:`pilotdyn.io.importer`, ``docs/import.md``) and the study file
-(:mod:`pilotdyn.studies.study`, ``docs/study.md``) describe each of their tables as a mapping
-of key names to :class:`Field` specs and read it with :func:`read_table`: the value's type (a
-:class:`Kind`), its range, whether it is required, its default, and which keys the table may
-hold. A value at fault is one sentence naming the file and the dotted key, raised as the
-reader's own error class::
+(:mod:`pilotdyn.io.importer`, ``docs/import.md``), the study file
+(:mod:`pilotdyn.studies.study`, ``docs/study.md``) and the rig's imperfections
+(:func:`pilotdyn.simulation.sensor_errors.imperfections_from_mapping`, ``docs/measured.md``)
+describe each of their tables as a mapping of key names to :class:`Field` specs and read it
+with :func:`read_table`: the value's type (a :class:`Kind`), its range, whether it is
+required, its default, and which keys the table may hold. A value at fault is one sentence
+naming the file and the dotted key, raised as the reader's own error class::
 
     s.toml: field subject.mass must be positive, got -60.0
     metadata 'meta.toml': unknown field 'seat.sign' (known: file, time_offset, axes, remove_gravity)
+
+The module depends on the standard library only, so that every stage of the pipeline may
+use it (like :mod:`pilotdyn.checks`) without reaching into another.
 
 A value is checked in two steps: its kind (type and form, e.g. "a list of 3 finite numbers"),
 then the field's range (``positive``, ``minimum``, ``maximum``, ``below``).

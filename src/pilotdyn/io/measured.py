@@ -155,9 +155,48 @@ def export_measured(experiment, folder, imperfections: Imperfections = REALISTIC
         The experiment has no truth (not simulated), a rate the Xsens rate does not divide,
         or ``folder`` already holds a measured set.
     """
+    imp = imperfections
+    folder = Path(folder)
+    scenario, ratio = _checked_export(experiment, imp, folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    g = np.asarray(experiment.truth.gravity, dtype=float)
+    record = _with_rest(experiment, imp.static_duration)
+
+    # the mounting the straps really gave
+    nominal = tuple(scenario.model.mounts)
+    true_mounts = tuple(perturbed_mount(m, imp.mounting_rotation_deg, imp.mounting_offset, _rng(seed, 1, k))
+                        for k, m in enumerate(nominal))
+    mech = scenario.model.build_mechanism()
+    exact = imu_channels(mech, add_imu_frames(mech, true_mounts), record.q, record.v, record.a,
+                         record.seat_position, record.seat_acceleration, g)
+
+    idx = np.arange(0, record.q.shape[0], ratio)  # the Xsens samples
+    files, sensor_truth = {}, {}
+    for k, (m, m_nominal) in enumerate(zip(true_mounts, nominal)):
+        files[m.name], sensor_truth[m.name] = _write_sensor(folder, exact[m.name], m, m_nominal, idx, imp,
+                                                            seed, k)
+    cockpit = folder / "cockpit.csv"
+    delta = _write_cockpit(cockpit, record, imp, seed)
+    metadata = folder / "metadata.toml"
+    with atomic_path(metadata) as tmp:
+        tmp.write_text(_metadata_text(experiment.scenario, scenario, nominal, files, g, imp.xsens_rate_hz,
+                                      seed, source_name), encoding="utf-8")
+    hidden = {"seed": int(seed), "imperfections": imp.as_dict(), "heading_deg": imp.heading_deg,
+              "clock_offset": delta, "clock_drift_ppm": imp.clock_drift_ppm,
+              "time_offset_true": DAQ_LEAD + delta, "time_offset_nominal": DAQ_LEAD,
+              "static_duration": imp.static_duration, "collective_reading_at_rest_deg":
+              COLLECTIVE_READING_AT_REST_DEG, "sensors": sensor_truth,
+              "law": {"kind": experiment.truth.law.kind, "values": np.asarray(experiment.truth.law.values).tolist()}}
+    write_json(folder / "truth.json", hidden)
+    return ExportedSet(folder=folder, metadata=metadata, xsens=files, cockpit=cockpit, truth=hidden)
+
+
+def _checked_export(experiment, imp: Imperfections, folder: Path):
+    """The experiment's scenario and the decimation to the Xsens rate, once the export is
+    possible (a simulated experiment, a rate the Xsens rate divides, no measured set in
+    ``folder``); else :class:`ExperimentFileError`."""
     from .scenario import parse_scenario
 
-    imp = imperfections
     if experiment.truth is None:
         raise ExperimentFileError("export-measured needs a simulated experiment (with its truth); "
                                   f"this one has source {experiment.source!r}")
@@ -167,130 +206,182 @@ def export_measured(experiment, folder, imperfections: Imperfections = REALISTIC
     if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
         raise ExperimentFileError(f"the experiment's rate {rate:g} Hz is not a multiple of the Xsens rate "
                                   f"{imp.xsens_rate_hz:g} Hz")
-    ratio = int(round(ratio))
-    folder = Path(folder)
     if (folder / "metadata.toml").exists() or (folder / "truth.json").exists():
         raise ExperimentFileError(f"{folder} already holds a measured set (metadata.toml); "
                                   f"export-measured does not overwrite it, give another folder")
-    folder.mkdir(parents=True, exist_ok=True)
-    truth = experiment.truth
-    g = np.asarray(truth.gravity, dtype=float)
+    return scenario, int(round(ratio))
 
-    # the record with a static interval before the excitation (the arm at rest at q0)
-    n_static = int(round(imp.static_duration * rate))
-    Q = np.vstack([np.repeat(truth.q[:1], n_static, axis=0), truth.q])
-    V = np.vstack([np.zeros((n_static, truth.v.shape[1])), truth.v])
-    A = np.vstack([np.zeros((n_static, truth.a.shape[1])), truth.a])
-    seat_pos = np.vstack([np.repeat(experiment.seat_position[:1], n_static, axis=0),
-                          experiment.seat_position])
-    seat_acc = np.vstack([np.zeros((n_static, 3)), experiment.seat_acceleration])
-    n = Q.shape[0]
-    tau = np.arange(n) / rate  # s, true time from the Xsens trigger
 
-    # the mounting the straps really gave
-    nominal = tuple(scenario.model.mounts)
-    true_mounts = tuple(perturbed_mount(m, imp.mounting_rotation_deg, imp.mounting_offset, _rng(seed, 1, k))
-                        for k, m in enumerate(nominal))
-    mech = scenario.model.build_mechanism()
-    exact = imu_channels(mech, add_imu_frames(mech, true_mounts), Q, V, A, seat_pos, seat_acc, g)
+@dataclass(frozen=True)
+class _RigRecord:
+    """The simulated record with a static interval first (the arm at rest at q0).
 
-    # Xsens: decimated to its rate, sensor errors, own fusion filter, lost packets
-    idx = np.arange(0, n, ratio)
-    fx = imp.xsens_rate_hz
-    nx = idx.size
-    rest = slice(0, max(2, int((imp.static_duration - 0.5) * fx)))
+    Attributes
+    ----------
+    time : ndarray of shape (n,)
+        s, true time from the Xsens trigger.
+    q, v, a : ndarray of shape (n, 8)
+        Coordinates (rad), their rates and accelerations.
+    seat_position, seat_acceleration : ndarray of shape (n, 3)
+        m, m/s^2, world.
+    """
+
+    time: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    seat_position: np.ndarray
+    seat_acceleration: np.ndarray
+
+
+def _with_rest(experiment, static_duration: float) -> _RigRecord:
+    """The experiment's truth and seat motion after ``static_duration`` s at rest in q0."""
+    truth, rate = experiment.truth, experiment.sample_rate
+    n_static = int(round(static_duration * rate))
+    q = np.vstack([np.repeat(truth.q[:1], n_static, axis=0), truth.q])
+    return _RigRecord(time=np.arange(q.shape[0]) / rate, q=q,
+                      v=np.vstack([np.zeros((n_static, truth.v.shape[1])), truth.v]),
+                      a=np.vstack([np.zeros((n_static, truth.a.shape[1])), truth.a]),
+                      seat_position=np.vstack([np.repeat(experiment.seat_position[:1], n_static, axis=0),
+                                               experiment.seat_position]),
+                      seat_acceleration=np.vstack([np.zeros((n_static, 3)), experiment.seat_acceleration]))
+
+
+def _rest_samples(imp: Imperfections) -> slice:
+    """The Xsens samples of the static interval the fusion filter takes the gyroscope bias from
+    (all but its last 0.5 s)."""
+    return slice(0, max(2, int((imp.static_duration - 0.5) * imp.xsens_rate_hz)))
+
+
+def _sensor_output(ch, idx: np.ndarray, imp: Imperfections, seed: int, k: int):
+    """What sensor ``k`` of the rig outputs, from its exact channels ``ch``.
+
+    Decimated to the Xsens rate (samples ``idx``), with inertial errors, the sensor's own
+    fusion filter (or the exact orientation), a magnetometer in a disturbed field, and its
+    lost packets.
+
+    Returns
+    -------
+    channels : dict of str to ndarray
+        ``write_xsens``'s channels (every sample, lost ones included), orientation sensor
+        to the ENU global frame (w, x, y, z).
+    keep : ndarray of bool of shape (n,)
+        The packets received.
+    hidden : dict
+        ``gyro_bias``, ``acc_bias`` (n, 3), ``heading_error`` (deg), ``orientation_error``
+        (n,) rad, ``start`` (the first packet counter).
+    """
+    fx, nx = imp.xsens_rate_hz, idx.size
     R_WG = global_to_world("ENU", imp.heading_deg)
-    files, sensor_truth = {}, {}
-    for k, m in enumerate(true_mounts):
-        ch = exact[m.name]
-        R_WS = Rotation.from_quat(ch.orientation[idx][:, [1, 2, 3, 0]]).as_matrix()
-        gyro_err, gyro_bias = inertial_errors(
-            nx, fx, imp.gyro_noise_density_dps * DEG, imp.gyro_bias_dps * DEG,
-            imp.gyro_bias_instability_dps * DEG, imp.bias_time_constant, _rng(seed, 2, k))
-        acc_err, acc_bias = inertial_errors(
-            nx, fx, imp.acc_noise_density, imp.acc_bias, imp.acc_bias_instability,
-            imp.bias_time_constant, _rng(seed, 3, k))
-        gyro = ch.angular_velocity[idx] + gyro_err
-        acc = ch.specific_force[idx] + acc_err
-        if imp.exact_orientation:
-            q_WS = ch.orientation[idx]
-            heading_error = 0.0
-        else:
-            heading_error = float(_rng(seed, 4, k).normal(0.0, imp.initial_heading_error_deg))
-            R0 = Rotation.from_rotvec([0.0, 0.0, heading_error * DEG]).as_matrix() @ R_WS[0]
-            q_WS = fusion_orientation(gyro, acc, fx, R0, imp.fusion_crossover_hz, rest)
-        R_fused = Rotation.from_quat(q_WS[:, [1, 2, 3, 0]]).as_matrix()
-        R_GS = np.einsum("ji,njk->nik", R_WG, R_fused)
-        q_GS = Rotation.from_matrix(R_GS).as_quat()[:, [3, 0, 1, 2]]
-        err = Rotation.from_matrix(np.einsum("nji,njk->nik", R_WS, R_fused)).magnitude()
-        field_G = R_WG.T @ (EARTH_FIELD_NWU + STEEL_FIELD_NWU)  # NWU -> world -> G
-        R_GS_true = np.einsum("ji,njk->nik", R_WG, R_WS)
-        mag = np.einsum("nji,j->ni", R_GS_true, field_G) + _rng(seed, 5, k).normal(0, 0.003, (nx, 3))
-        keep = dropped_packets(nx, imp.dropped_packets, _rng(seed, 6, k))
-        start = int(_rng(seed, 7, k).integers(0, 65536))
-        counter = (start + np.arange(nx)) % 65536
-        path = folder / f"MT_{m.name}-000_{DEVICE_IDS[m.name]}.txt"
-        write_xsens(path, {"packet_counter": counter[keep], "specific_force": acc[keep],
-                           "angular_velocity": gyro[keep], "magnetic_field": mag[keep],
-                           "orientation": q_GS[keep]},
-                    update_rate_hz=fx, device_id=DEVICE_IDS[m.name], layout="mt4")
-        files[m.name] = path
-        sensor_truth[m.name] = {
-            "segment": m.segment, "rotation_deg": np.degrees(m.rotation).tolist(),
-            "offset": m.offset.tolist(),
-            "nominal_rotation_deg": np.degrees(nominal[k].rotation).tolist(),
-            "nominal_offset": nominal[k].offset.tolist(),
-            "mounting_error_deg": float(np.degrees(Rotation.from_matrix(
-                nominal[k].rotation_matrix.T @ m.rotation_matrix).magnitude())),
-            "offset_error": float(np.linalg.norm(m.offset - nominal[k].offset)),
-            "gyro_bias_mean": gyro_bias.mean(axis=0).tolist(),
-            "acc_bias_mean": acc_bias.mean(axis=0).tolist(),
-            "initial_heading_error_deg": heading_error,
-            "orientation_error_rms_deg": float(np.degrees(np.sqrt(np.mean(err**2)))),
-            "orientation_error_rms_excited_deg": float(np.degrees(np.sqrt(np.mean(err[rest.stop:] ** 2)))),
-            "dropped_packets": np.flatnonzero(~keep).tolist(),
-            "first_packet_counter": start,
-        }
+    R_WS = Rotation.from_quat(ch.orientation[idx][:, [1, 2, 3, 0]]).as_matrix()
+    gyro_err, gyro_bias = inertial_errors(
+        nx, fx, imp.gyro_noise_density_dps * DEG, imp.gyro_bias_dps * DEG,
+        imp.gyro_bias_instability_dps * DEG, imp.bias_time_constant, _rng(seed, 2, k))
+    acc_err, acc_bias = inertial_errors(
+        nx, fx, imp.acc_noise_density, imp.acc_bias, imp.acc_bias_instability,
+        imp.bias_time_constant, _rng(seed, 3, k))
+    gyro = ch.angular_velocity[idx] + gyro_err
+    acc = ch.specific_force[idx] + acc_err
+    if imp.exact_orientation:
+        q_WS = ch.orientation[idx]
+        heading_error = 0.0
+    else:
+        heading_error = float(_rng(seed, 4, k).normal(0.0, imp.initial_heading_error_deg))
+        R0 = Rotation.from_rotvec([0.0, 0.0, heading_error * DEG]).as_matrix() @ R_WS[0]
+        q_WS = fusion_orientation(gyro, acc, fx, R0, imp.fusion_crossover_hz, _rest_samples(imp))
+    R_fused = Rotation.from_quat(q_WS[:, [1, 2, 3, 0]]).as_matrix()
+    R_GS = np.einsum("ji,njk->nik", R_WG, R_fused)
+    q_GS = Rotation.from_matrix(R_GS).as_quat()[:, [3, 0, 1, 2]]
+    err = Rotation.from_matrix(np.einsum("nji,njk->nik", R_WS, R_fused)).magnitude()
+    field_G = R_WG.T @ (EARTH_FIELD_NWU + STEEL_FIELD_NWU)  # NWU -> world -> G
+    R_GS_true = np.einsum("ji,njk->nik", R_WG, R_WS)
+    mag = np.einsum("nji,j->ni", R_GS_true, field_G) + _rng(seed, 5, k).normal(0, 0.003, (nx, 3))
+    keep = dropped_packets(nx, imp.dropped_packets, _rng(seed, 6, k))
+    start = int(_rng(seed, 7, k).integers(0, 65536))
+    counter = (start + np.arange(nx)) % 65536
+    channels = {"packet_counter": counter, "specific_force": acc, "angular_velocity": gyro,
+                "magnetic_field": mag, "orientation": q_GS}
+    return channels, keep, {"gyro_bias": gyro_bias, "acc_bias": acc_bias, "heading_error": heading_error,
+                            "orientation_error": err, "start": start}
 
-    # cockpit acquisition: its own clock, t_daq = DAQ_LEAD + delta + (1 + ppm) tau
+
+def _write_sensor(folder: Path, ch, mount, nominal, idx: np.ndarray, imp: Imperfections, seed: int, k: int):
+    """Write sensor ``k``'s MT Manager 4.x export; its path and what the rig hid of it.
+
+    ``mount`` is the true mounting (``ch`` its exact channels), ``nominal`` the one the
+    metadata states.
+    """
+    channels, keep, hidden = _sensor_output(ch, idx, imp, seed, k)
+    path = folder / f"MT_{mount.name}-000_{DEVICE_IDS[mount.name]}.txt"
+    write_xsens(path, {key: value[keep] for key, value in channels.items()},
+                update_rate_hz=imp.xsens_rate_hz, device_id=DEVICE_IDS[mount.name], layout="mt4")
+    err, excited = hidden["orientation_error"], _rest_samples(imp).stop
+    return path, {
+        "segment": mount.segment, "rotation_deg": np.degrees(mount.rotation).tolist(),
+        "offset": mount.offset.tolist(),
+        "nominal_rotation_deg": np.degrees(nominal.rotation).tolist(),
+        "nominal_offset": nominal.offset.tolist(),
+        "mounting_error_deg": float(np.degrees(Rotation.from_matrix(
+            nominal.rotation_matrix.T @ mount.rotation_matrix).magnitude())),
+        "offset_error": float(np.linalg.norm(mount.offset - nominal.offset)),
+        "gyro_bias_mean": hidden["gyro_bias"].mean(axis=0).tolist(),
+        "acc_bias_mean": hidden["acc_bias"].mean(axis=0).tolist(),
+        "initial_heading_error_deg": hidden["heading_error"],
+        "orientation_error_rms_deg": float(np.degrees(np.sqrt(np.mean(err**2)))),
+        "orientation_error_rms_excited_deg": float(np.degrees(np.sqrt(np.mean(err[excited:] ** 2)))),
+        "dropped_packets": np.flatnonzero(~keep).tolist(),
+        "first_packet_counter": hidden["start"],
+    }
+
+
+def _write_cockpit(path: Path, record: _RigRecord, imp: Imperfections, seed: int) -> float:
+    """Write ``cockpit.csv``, the acquisition on its own clock; the clock offset delta, s.
+
+    ``t_daq = DAQ_LEAD + delta + (1 + ppm) tau``: the seat accelerometer (cubic spline
+    through the record, white noise) and the collective sensor (Hermite spline of the angle
+    and its rate, read from ``COLLECTIVE_READING_AT_REST_DEG`` at rest, noise, quantised).
+    """
     rng = _rng(seed, 8)
     delta = float(rng.uniform(-imp.clock_offset, imp.clock_offset)) if imp.clock_offset > 0 else 0.0
     scale = 1.0 + imp.clock_drift_ppm * 1e-6
     fd = imp.daq_rate_hz
+    tau, Q, V = record.time, record.q, record.v
     t_end = DAQ_LEAD + delta + scale * tau[-1]
     t_daq = np.arange(int(math.floor(t_end * fd)) + 1) / fd
     tau_d = (t_daq - DAQ_LEAD - delta) / scale
     inside = tau_d >= 0
-    seat_spline = CubicSpline(tau, seat_acc, axis=0)
-    coll_spline = CubicHermiteSpline(tau, Q[:, 7], V[:, 7])
     seat = np.zeros((t_daq.size, 3))
     coll = np.full(t_daq.size, Q[0, 7])
-    seat[inside] = seat_spline(tau_d[inside])
-    coll[inside] = coll_spline(tau_d[inside])
+    seat[inside] = CubicSpline(tau, record.seat_acceleration, axis=0)(tau_d[inside])
+    coll[inside] = CubicHermiteSpline(tau, Q[:, 7], V[:, 7])(tau_d[inside])
     seat += rng.normal(0.0, white_sigma(imp.seat_acc_noise_density, fd), seat.shape)
-    q0_7 = float(Q[0, 7])
-    reading = np.degrees(coll - q0_7) + COLLECTIVE_READING_AT_REST_DEG
+    reading = np.degrees(coll - float(Q[0, 7])) + COLLECTIVE_READING_AT_REST_DEG
     reading = reading + rng.normal(0.0, imp.collective_noise_deg, reading.shape)
     half = imp.collective_range_deg / 2.0
     reading = quantise(reading, imp.collective_bits, -half, half)
-    cockpit = folder / "cockpit.csv"
     lines = [f"# cockpit acquisition at {fd:g} Hz, own clock (pilotdyn export-measured)",
              "time [s],seat_acc_x [m/s^2],seat_acc_y [m/s^2],seat_acc_z [m/s^2],collective_angle [deg]"]
     body = np.column_stack([np.char.mod("%.6f", t_daq)]
                            + [np.char.mod("%.6e", seat[:, j]) for j in range(3)]
                            + [np.char.mod("%.6f", reading)])
     lines += [",".join(r) for r in body.tolist()]
-    with atomic_path(cockpit) as tmp:
+    with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return delta
 
-    # metadata as the experimenter writes it: nominal values only
-    doc = tomllib.loads(experiment.scenario)
+
+def _metadata_text(scenario_text: str, scenario, nominal, files: dict, g: np.ndarray, xsens_rate: float,
+                   seed: int, source_name: str) -> str:
+    """``metadata.toml`` as the experimenter writes it: nominal values only (the scenario's
+    subject, arm and cockpit; the nominal mountings and time offset; heading, clock offset
+    and mounting to be estimated)."""
+    doc = tomllib.loads(scenario_text)
     gravity = float(np.linalg.norm(g))
     meta = [f"# Measured set written by 'pilotdyn export-measured' (seed {seed}); the import never",
             "# reads truth.json, which holds what the rig hid.",
             f"name = {toml_value((scenario.name or 'experiment') + '-measured')}",
             f"description = {toml_value(f'{source_name or scenario.name} exported as a measured set, seed {seed}')}",
-            f"sample_rate = {fx!r}", "max_gap = 0.05", f"gravity = {gravity!r}", ""]
+            f"sample_rate = {xsens_rate!r}", "max_gap = 0.05", f"gravity = {gravity!r}", ""]
     for key in ("subject", "arm", "cockpit"):
         if isinstance(doc.get(key), dict) and doc[key]:
             meta += _tables(key, doc[key])
@@ -305,15 +396,4 @@ def export_measured(experiment, folder, imperfections: Imperfections = REALISTIC
              '[alignment]', 'static = "auto"',
              'mounting = "kinematic"        # static interval, then gyroscopes through the mechanism',
              'clock_offset = "estimate"     # the cockpit clock is not the Xsens one', ""]
-    metadata = folder / "metadata.toml"
-    with atomic_path(metadata) as tmp:
-        tmp.write_text("\n".join(meta), encoding="utf-8")
-
-    hidden = {"seed": int(seed), "imperfections": imp.as_dict(), "heading_deg": imp.heading_deg,
-              "clock_offset": delta, "clock_drift_ppm": imp.clock_drift_ppm,
-              "time_offset_true": DAQ_LEAD + delta, "time_offset_nominal": DAQ_LEAD,
-              "static_duration": imp.static_duration, "collective_reading_at_rest_deg":
-              COLLECTIVE_READING_AT_REST_DEG, "sensors": sensor_truth,
-              "law": {"kind": truth.law.kind, "values": np.asarray(truth.law.values).tolist()}}
-    write_json(folder / "truth.json", hidden)
-    return ExportedSet(folder=folder, metadata=metadata, xsens=files, cockpit=cockpit, truth=hidden)
+    return "\n".join(meta)

@@ -38,11 +38,17 @@ def design(argv):
     d = design_records(sc, a.law, a.records, level=a.noise)
     write_design(d, sc, a.out, a.law)
     print(f"D-optimal design of {len(d.chosen)} records in {time.time() - t0:.0f} s (noise {a.noise}):")
-    for c in d.chosen:
+    from pilotdyn.studies.design import excitation_label
+
+    for c, e in zip(d.chosen, d.excitations):
         print(f"  elevation {np.rad2deg(c.elevation):.0f} deg, hinge {np.round(c.hinge, 3).tolist()} m, "
-              f"elbow flexion {c.elbow_deg:.0f} deg")
+              f"elbow flexion {c.elbow_deg:.0f} deg, excitation {excitation_label(*e)}")
+    print("  candidate excitations at the scenario's posture, standard errors of (K11, K12, K22, R11, R12, R22), SI:")
+    for label, cov in d.excitation_covariances.items():
+        print(f"    {label:<20}" + " ".join(f"{x:8.3g}" for x in np.sqrt(np.diag(cov))))
     for j, p in enumerate(d.parameters):
-        print(f"  {p.label:<14} predicted relative se {100 * d.predicted_stderr[j] / d.prior[j]:6.2f} %")
+        flag = "  undeterminable" if p.label in d.suggestions else ""
+        print(f"  {p.label:<14} predicted relative se {100 * d.predicted_stderr[j] / d.prior[j]:6.2f} %{flag}")
     return 0
 
 

@@ -1,13 +1,17 @@
 """One law from several records over noise seeds (issue 15 item 4): errors, calibration, coverage.
 
     PYTHONPATH=src python3 bench/records.py LEVEL SEEDS [--records A,B,C,D] [--design DIR] [--json FILE]
+        [--cocontraction 6 NUMBERS] [--estimate-cocontraction]
 
 The records are the female case of issue 15 (bench/cases/female-lvo.toml) at the collective
 positions of --design DIR (record-*.toml written by ``pilotdyn design``), or by default at
 four positions: the default (35 deg, hinge (-0.15, 0.33, -0.10)), 50 deg elevation, the
 hinge 6 cm higher, the hinge 6 cm aft. Each record is simulated once; per seed every record
 gets an independent noise draw on every channel, is reconstructed and the law identified by
-``identify_records`` (method impedance-stack). Figures in docs/identifiability.md.
+``identify_records`` (method impedance-stack). Also printed: the stack's reduced chi-square per
+seed against the consistency test's threshold, and how often the records were called
+inconsistent (the false-alarm rate on clean records, the detection rate with --cocontraction).
+Figures in docs/identifiability.md.
 """
 
 import argparse
@@ -48,6 +52,10 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--cocontraction", default=None,
                     help="6 numbers, N m (shoulder x y z, elbow z, wrist x y): co-contraction in every record")
+    ap.add_argument("--impedance-order", default="first", choices=["first", "second", "auto"],
+                    help="each record's impedance fit (identify_records impedance_order)")
+    ap.add_argument("--estimate-cocontraction", action="store_true",
+                    help="identify_records(cocontraction='shared'): estimate a co-contraction shared by the records")
     a = ap.parse_args(argv)
     if a.design:
         scenarios = [load_scenario(p) for p in sorted(Path(a.design).glob("record-*.toml"))]
@@ -65,16 +73,21 @@ def main(argv=None):
         recs.append((sc, ex, sc.model.build_mechanism()))
     g = recs[0][1].truth.gravity
     truth = recs[0][1].truth.law
-    vals, ses, imp_err = [], [], []
+    vals, ses, imp_err, chi2s, flagged = [], [], [], [], []
     bar = progress_bar(a.seeds, None, "seeds", "seed")
     for seed in range(1, a.seeds + 1):
         if bar is not None:
             bar.update(1)
-        motions = []
+        motions, seats = [], []
         for r, (sc, ex, mech) in enumerate(recs):
             exp = ex if a.level == "none" else apply_measurement_noise(ex, a.level, 1000 * seed + r, sc.test.noise.cutoff, "all")
             motions.append(reconstruct(mech, exp, gravity=g))
-        res = identify_records([m for _, _, m in recs], motions, a.law, g)
+            seats.append(exp.seat_position)
+        res = identify_records([m for _, _, m in recs], motions, a.law, g, seat_positions=seats,
+                               cocontraction="shared" if a.estimate_cocontraction else "none",
+                               impedance_order=a.impedance_order)
+        chi2s.append(res.reduced_chi2)
+        flagged.append(res.reduced_chi2 > res.chi2_threshold)
         vals.append(res.values)
         ses.append(res.stderr)
         d = res.to_dict(None, [ex.truth.law for _, ex, _ in recs], [m for _, _, m in recs], g)
@@ -99,10 +112,17 @@ def main(argv=None):
               f"{row['mean_stderr_percent']:>11.2f}{row['spread_over_stderr']:>11.2f}{cover:>11.2f}")
     allcover = float(np.mean(np.abs(vals - ref) <= 1.96 * ses))
     print(f"coverage of the 95 % intervals over every parameter-seed pair: {allcover:.2f}")
+    print(f"reduced chi-square per seed: {' '.join(f'{c:.2f}' for c in chi2s)}; threshold {res.chi2_threshold:.3f} "
+          f"(dof {res.dof}); records called inconsistent in {sum(flagged)} of {len(flagged)} seeds")
+    if res.cocontraction is not None:
+        print(f"last seed's shared co-contraction estimate (N m): {np.round(res.cocontraction[0], 3).tolist()} "
+              f"± {np.round(res.cocontraction[1], 3).tolist()}")
     if a.json:
         Path(a.json).write_text(json.dumps({"level": a.level, "seeds": a.seeds, "records": len(recs),
                                             "parameters": rows, "coverage95_all": allcover,
-                                            "largest_impedance_error_percent": max(imp_err)}, indent=1))
+                                            "largest_impedance_error_percent": max(imp_err),
+                                            "reduced_chi2": chi2s, "chi2_threshold": res.chi2_threshold,
+                                            "dof": res.dof, "inconsistent_seeds": int(sum(flagged))}, indent=1))
     return 0
 
 

@@ -53,7 +53,7 @@ BAD = {
     "segment mass": (GOOD + "\n[subject.segments.forearm]\nmass = 0.0\n", "subject.segments.forearm.mass"),
     "unreachable": (GOOD + "\n[cockpit]\nshoulder = [0.12, 0.19, 1.55]\n", "cockpit.shoulder"),
     "bad toml": ("duration = = 3", "not valid TOML"),
-    "bad axes": (GOOD.replace('axes = "xyz"', 'axes = "y"'), "excitation.axes"),
+    "bad axes": (GOOD.replace('axes = "xyz"', 'axes = "yx"'), "excitation.axes"),
     "wrong type": (GOOD.replace("gravity = true", 'gravity = "yes"'), "gravity"),
     "grip angle": (GOOD + "\n[arm]\ngrip_angle_deg = 120.0\n", "arm.grip_angle_deg"),
     "noise channels": (GOOD + '\n[noise]\nlevel = "low"\nchannels = "wrist"\n', "noise.channels"),

@@ -115,3 +115,22 @@ def test_identify_writes_the_impedance(tmp_path):
     for key in ("stiffness", "damping", "stiffness_stderr", "damping_stderr"):
         assert np.array(imp[key]).shape == (2, 2)
     assert imp["largest_error_percent"] < 0.5
+
+
+def test_seat_acceleration_from_the_position_channel():
+    """The instruments' input: the second derivative of the measured seat position agrees with the
+    excitation's exact acceleration (the analytic trigonometric polynomial) to a few per cent of
+    its RMS, and its noise at high is a fraction of the accelerometer's (independent channels)."""
+    from pilotdyn.estimation.impedance import seat_acceleration_from_position
+    from pilotdyn.simulation.excitation import SeatExcitation, seat_motion
+    from pilotdyn.simulation.noise import add_vector_noise
+
+    m = seat_motion(SeatExcitation(axes="xyz", seed=3), 20.0, 0.005)
+    a = seat_acceleration_from_position(m.time, m.position)
+    inner = slice(20, -20)
+    err = np.sqrt(np.mean((a - m.acceleration)[inner] ** 2, axis=0)) / np.sqrt(np.mean(m.acceleration**2, axis=0))
+    assert np.all(err < 0.03), err
+    noisy, _ = add_vector_noise(m.position, 0.10, 200.0, np.random.default_rng(0), 5.0)
+    an = seat_acceleration_from_position(m.time, noisy)
+    noise = np.sqrt(np.mean((an - a)[inner] ** 2, axis=0))
+    assert np.all(noise < 0.05 * np.sqrt(np.mean(m.acceleration**2, axis=0)))   # the accelerometer's: 0.10

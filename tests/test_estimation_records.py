@@ -48,14 +48,16 @@ def test_the_law_maps_onto_each_records_impedance(four_records):
 def test_four_postures_determine_the_orthotropic_law(four_records):
     mechs = [m for _, _, m in four_records]
     motions = [motion_from_truth(e) for _, e, _ in four_records]
-    res = identify_records(mechs, motions, "lvo-bias", gravity_vector(True))
+    # exact motion: the second-order impedance fit (the first-order model's own error, 0.4 % per
+    # record on these 6 s, is amplified by the stack)
+    res = identify_records(mechs, motions, "lvo-bias", gravity_vector(True), impedance_order="second")
     truth = four_records[0][1].truth.law
     ref = np.array([truth.parameter_value(p) for p in res.parameters])
     err = 100 * (res.values - ref) / ref
     assert np.all(np.abs(err) < 3.0), dict(zip([p.label for p in res.parameters], err.round(2)))
     assert res.identifiability.condition_number < 100
     # one posture alone determines 3 + 3 combinations of the 6 + 6: singular to rounding
-    one = identify_records(mechs[:1], motions[:1], "lvo-bias", gravity_vector(True))
+    one = identify_records(mechs[:1], motions[:1], "lvo-bias", gravity_vector(True), impedance_order="second")
     assert one.identifiability.condition_number > 1e6
     assert any("undetermined_combination" in f for f in one.flags)
 
@@ -82,7 +84,48 @@ def test_identify_several_files(tmp_path):
     assert not bad.exists()
 
 
+def noisy_motions(records, level="low", seed=1):
+    """Reconstructed motions and measured seat positions of ``records`` [(scenario, experiment,
+    mechanism)] with noise on every channel (an independent draw per record)."""
+    from pilotdyn.estimation.reconstruction import reconstruct
+    from pilotdyn.simulation.measurement import apply_measurement_noise
+
+    motions, seats = [], []
+    for r, (s, exp, mech) in enumerate(records):
+        noisy = apply_measurement_noise(exp, level, 100 * seed + r, s.test.noise.cutoff, "all")
+        motions.append(reconstruct(mech, noisy, gravity=gravity_vector(True)))
+        seats.append(noisy.seat_position)
+    return motions, seats
+
+
 def test_records_without_cocontraction_are_consistent(four_records):
+    """Noisy records of one law: the stack's chi-square stays under the chi-square quantile of its
+    degrees of freedom (4 records x 6 entries - 12 parameters)."""
+    from scipy.stats import chi2
+
     mechs = [m for _, _, m in four_records]
-    res = identify_records(mechs, [motion_from_truth(e) for _, e, _ in four_records], "lvo-bias", gravity_vector(True))
-    assert res.reduced_chi2 < 6.0 and not any("records_inconsistent" in f for f in res.flags)
+    motions, seats = noisy_motions(four_records)
+    res = identify_records(mechs, motions, "lvo-bias", gravity_vector(True), seat_positions=seats)
+    assert res.dof == 12 and np.isclose(res.chi2_threshold, chi2.ppf(0.99, 12) / 12)
+    assert res.reduced_chi2 < res.chi2_threshold and not any("records_inconsistent" in f for f in res.flags)
+    d = res.to_dict()
+    assert d["records_consistent"] and d["consistency_test"]["dof"] == 12
+
+
+def test_a_shared_cocontraction_is_estimated_or_said_undetermined(four_records):
+    """cocontraction='shared' adds six moments: with four records the stiffness part is square
+    (12 entries, 6 k + 6 moments), so what it cannot determine carries large standard errors
+    and the flag, never a silently wrong value."""
+    mechs = [m for _, _, m in four_records]
+    motions, seats = noisy_motions(four_records)
+    res = identify_records(mechs, motions, "lvo-bias", gravity_vector(True), seat_positions=seats,
+                           cocontraction="shared")
+    truth = four_records[0][1].truth.law
+    ref = np.array([truth.parameter_value(p) for p in res.parameters])
+    assert res.dof == 6 and res.cocontraction is not None and res.cocontraction[0].shape == (6,)
+    for p, v, e, f, t in zip(res.parameters, res.values, res.stderr, res.flags, ref):
+        assert abs(v - t) < 4 * e                                 # within its standard error
+        if abs(v - t) > 0.25 * t:
+            assert "poorly_identifiable" in f, p.label
+    d = res.to_dict()
+    assert "co-contraction" in d["preload_assumption"] and len(d["cocontraction"]["value"]) == 6

@@ -64,10 +64,12 @@ def test_a_cocontraction_unlike_the_minimum_norm_preload_is_flagged_on_the_stack
     sys.path.insert(0, str(Path(__file__).parent))
     from test_estimation_records import _postures
 
+    from test_estimation_records import noisy_motions
+
     scs = [s.with_test(cocontraction=np.array([3, -2, 2, 1.5, 1, -1.0])) for s in _postures()]
-    recs = [(run_scenario(s, progress=False), s.model.build_mechanism()) for s in scs]
-    res = identify_records([m for _, m in recs], [motion_from_truth(e) for e, _ in recs], "lvo-bias",
-                           gravity_vector(True))
-    assert res.reduced_chi2 > 6.0
+    recs = [(s, run_scenario(s, progress=False), s.model.build_mechanism()) for s in scs]
+    motions, seats = noisy_motions(recs)                    # low noise on every channel
+    res = identify_records([m for *_, m in recs], motions, "lvo-bias", gravity_vector(True), seat_positions=seats)
+    assert res.reduced_chi2 > res.chi2_threshold
     assert all("records_inconsistent" in f for p, f in zip(res.parameters, res.flags) if p.name == "k")
     assert not any("records_inconsistent" in f for p, f in zip(res.parameters, res.flags) if p.name == "r")

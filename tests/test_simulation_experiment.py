@@ -182,6 +182,28 @@ def test_excitation_rms_band_and_stroke():
     assert spec[(f < 0.1)].sum() < 1e-2 * spec.sum()
 
 
+def test_excitation_axes_subsets_and_weights():
+    """Any subset of axes; weights scale each axis's RMS within rms_acceleration; the draw of an
+    axis is the same whatever the others (so a design's records differ only where asked)."""
+    from pilotdyn.errors import ScenarioError
+    from pilotdyn.simulation.excitation import seat_motion
+
+    full = seat_motion(SeatExcitation(axes="xyz", rms_acceleration=1.5, seed=4), 20.0, 0.005)
+    part = seat_motion(SeatExcitation(axes="xyz", rms_acceleration=1.5, seed=4, weights=(0.5, 1.0, 0.0)), 20.0, 0.005)
+    only_y = seat_motion(SeatExcitation(axes="y", rms_acceleration=1.5, seed=4), 20.0, 0.005)
+    steady = full.time > 1.0
+    rms = np.sqrt(np.mean(part.acceleration[steady] ** 2, axis=0))
+    assert_allclose(rms[:2], [0.75, 1.5], rtol=0.03)
+    assert rms[2] == 0.0
+    assert_allclose(part.acceleration[:, 0], 0.5 * full.acceleration[:, 0], atol=1e-12)
+    assert_allclose(only_y.acceleration[:, 1], full.acceleration[:, 1], atol=1e-12)
+    assert np.all(only_y.acceleration[:, [0, 2]] == 0.0)
+    for bad in ({"axes": "xyz", "weights": (1.0, 1.2, 1.0)}, {"axes": "xz", "weights": (0.0, 1.0, 0.0)},
+                {"axes": "w"}):
+        with pytest.raises(ScenarioError, match="excitation"):
+            SeatExcitation(**bad)
+
+
 def test_default_step_is_accurate():
     """The automatic step reproduces a 4x finer integration to 2.5e-4 of the motion's size.
 

@@ -28,6 +28,16 @@ def test_design_determines_what_one_record_cannot(tmp_path):
     assert rec.test.law.kind == s.test.law.kind and np.allclose(rec.test.law.values, s.test.law.values)
     seeds = {tomllib.loads(f.read_text())["excitation"]["seed"] for f in files[:3]}
     assert len(seeds) == 3
+    # each record's excitation is chosen among the candidates and written so simulate plays it
+    from pilotdyn.studies.design import EXCITATIONS
+
+    assert len(d.excitations) == 3 and all(e in EXCITATIONS for e in d.excitations)
+    for f, (axes, weights) in zip(files[:3], d.excitations):
+        ex = load_scenario(f).excitation
+        assert ex.axes == axes and np.allclose(ex.weights, weights)
+    assert set(d.excitation_covariances) >= {"xyz", "y", "z"}
+    info = __import__("json").loads(files[-1].read_text())
+    assert all("excitation" in r for r in info["records"]) and "xyz" in info["excitations"]
     # the folder is never overwritten
     assert main(["design", "--preset", "table12-xyz", "--law", "lvo-bias", "--records", "2",
                  "--no-placement", "-o", str(tmp_path / "D")]) == 2

@@ -344,7 +344,7 @@ def _identify_records(args) -> int:
         raise PilotdynError("--motion MOTION.h5 names one record's motion; with several records leave it out")
     paths = list(args.experiment)
     check_outputs({"-o": args.output}, inputs=paths + [args.model, args.model_map])
-    mechs, motions, imposed, gravity = [], [], [], None
+    mechs, motions, imposed, seats, gravity = [], [], [], [], None
     for path in paths:
         args.experiment = path
         exp, _, mech, g = _load_experiment_and_mechanism(path, args.model, args.model_map)
@@ -357,9 +357,12 @@ def _identify_records(args) -> int:
         args.method = method
         print(f"{path}: " + route.text(), flush=True)
         motions.append(_motion(args, exp, mech, g, route))
+        seats.append(exp.seat_position if motions[-1].time.size == exp.time.size else None)
         imposed.append(exp.truth.law if exp.truth is not None else None)
     args.experiment = paths
-    res = identify_records(mechs, motions, args.law, gravity, inertia=_inertia_prior(args))
+    res = identify_records(mechs, motions, args.law, gravity, inertia=_inertia_prior(args),
+                           seat_positions=seats if all(p is not None for p in seats) else None,
+                           cocontraction=args.cocontraction)
     truth = imposed if all(law is not None for law in imposed) else None
     out = res.to_dict(paths, truth, mechs, gravity)
     out["provenance"] = {"experiments": [_provenance(args, p)["experiment"] for p in paths],
@@ -373,6 +376,14 @@ def _identify_records(args) -> int:
         se = "undetermined" if p["stderr"] is None else f"{p['stderr']:.2g}"
         print(f"  {p['joint']:<9}{p['name']:<3}{p['coordinate']:<4}{p['value']:>12.5g} ± {se:<12}"
               + (f" ({err:+.3f} %)" if err is not None else "") + (" " + ",".join(p["flags"]) if p["flags"] else ""))
+    if res.cocontraction is not None:
+        for label, v, e in zip(out["cocontraction"]["labels"], *res.cocontraction):
+            print(f"  {label:<26}{v:>10.4g} ± " + (f"{e:.2g} N m" if np.isfinite(e) else "undetermined"))
+    c = out["consistency_test"]
+    if c["reduced_chi2_threshold"] is not None:
+        print(f"  records {'consistent' if out['records_consistent'] else 'INCONSISTENT'} with one law: reduced "
+              f"chi-square {res.reduced_chi2:.3g} against {c['reduced_chi2_threshold']:.3g} ({c['dof']} dof, "
+              f"false-alarm probability {c['alpha']})")
     print(res.identifiability.summary())
     if res.inertia is not None:
         print(res.inertia.combinations.summary())
@@ -426,9 +437,12 @@ def cmd_design(args) -> int:
     files = write_design(d, scenario, args.output, args.law)
     print(f"{args.output}: {len(d.chosen)} records chosen by the {d.criterion} criterion "
           f"(noise {args.noise} on every channel, law {args.law}): " + ", ".join(p.name for p in files))
-    for i, c in enumerate(d.chosen, 1):
+    from ..studies.design import excitation_label
+
+    for i, (c, e) in enumerate(zip(d.chosen, d.excitations), 1):
         print(f"  record-{i}: lever elevation {np.rad2deg(c.elevation):5.1f} deg, hinge "
-              f"({c.hinge[0]:+.3f}, {c.hinge[1]:+.3f}, {c.hinge[2]:+.3f}) m, elbow flexion {c.elbow_deg:.0f} deg")
+              f"({c.hinge[0]:+.3f}, {c.hinge[1]:+.3f}, {c.hinge[2]:+.3f}) m, elbow flexion {c.elbow_deg:.0f} deg, "
+              f"excitation {excitation_label(*e)}")
     print(f"  {'parameter':<14}{'prior':>9}{'pred. se %':>12}{'one record %':>14}")
     for j, p in enumerate(d.parameters):
         one = d.single_record_stderr[j] / d.prior[j]
@@ -437,9 +451,11 @@ def cmd_design(args) -> int:
               f"{(100 * one if np.isfinite(one) else float('inf')):>14.3g}{flag}")
     for label, sug in d.suggestions.items():
         o = sug["one_more_record"]
+        longer = sug.get("duration_factor_for_threshold")
         print(f"  {label}: predicted {100 * sug['predicted_relative_stderr']:.1f} %; one more record at "
-              f"{o['elevation_deg']:.0f} deg, hinge {np.round(o['hinge'], 3).tolist()} would give "
-              f"{100 * o['predicted_relative_stderr']:.1f} %")
+              f"{o['elevation_deg']:.0f} deg, hinge {np.round(o['hinge'], 3).tolist()}, excitation {o['excitation']} "
+              f"would give {100 * o['predicted_relative_stderr']:.1f} %"
+              + (f"; or records {longer:.1f}x longer" if longer else ""))
     return 0
 
 
@@ -461,6 +477,9 @@ def cmd_identify(args) -> int:
 
     if len(args.experiment) > 1 or args.method == "impedance-stack":
         return _identify_records(args)
+    if getattr(args, "cocontraction", "none") != "none":
+        raise PilotdynError("--cocontraction shared combines several records (one record's co-contraction cannot "
+                            "be told from its stiffness); give several experiment files")
     args.experiment = args.experiment[0]
     if args.method is not None and args.method not in METHODS:
         raise PilotdynError(f"--method {args.method!r} is not one of {', '.join(METHODS)}")

@@ -287,13 +287,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --inertia estimate: the prior relative standard deviation of the collective's mass "
                         "(lever and grip head; its inertia with it), e.g. 0.01 once it is weighed (default: "
                         "--body-uncertainty's)")
+    p.add_argument("--cocontraction", choices=["none", "shared"], default="none",
+                   help="several records: 'none' (default) takes each record's preload as its minimum-norm "
+                        "equilibrium preload (said in RESULT.json); 'shared' also estimates six co-contraction "
+                        "moments shared by the records (needs more than 4 records to be determined and tested; "
+                        "docs/identifiability.md)")
     _add_motion_options(p)
     _add_model_options(p)
     p.set_defaults(func=commands.cmd_identify)
 
     p = sub.add_parser("design", help="choose the records (collective positions) that determine a law, before any test",
                        description="Experiment design (docs/identifiability.md): from a scenario, choose N records "
-                                   "(lever elevation, hinge position) by the D-optimal criterion on the predicted "
+                                   "(lever elevation, hinge position, seat excitation axes and weights) by the "
+                                   "D-optimal criterion on the predicted "
                                    "covariance of the law's k and r (method impedance-stack); write DIR/record-1.toml "
                                    "... (complete scenarios for pilotdyn simulate) and DIR/design.json with the "
                                    "predicted standard error of every parameter.")

@@ -44,7 +44,8 @@ from ..model.mechanism import COLLECTIVE, GRIP, N_LAW, Mechanism
 from ..progress import progress_bar
 
 __all__ = ["Impedance", "REDUCED_COORDINATES", "tangent_map", "reduced_configuration",
-           "impedance_of_law", "identify_impedance", "collective_impedance", "reduced_forces", "format_impedance"]
+           "impedance_of_law", "identify_impedance", "seat_acceleration_from_position", "collective_impedance",
+           "reduced_forces", "format_impedance"]
 
 #: The independent coordinates z, in this order (names of :data:`pilotdyn.model.mechanism.COORDINATES`).
 REDUCED_COORDINATES = ("collective", "grip")
@@ -429,8 +430,40 @@ def _simulated_instruments(M, K, R, b, time, seat_acceleration):
     return out[:, :2], out[:, 2:]
 
 
+def seat_acceleration_from_position(time: np.ndarray, position: np.ndarray, window: float = 0.05) -> np.ndarray:
+    """The seat acceleration from the seat position channel, for the instruments.
+
+    Second derivative by a Savitzky-Golay filter (polynomial order 4 over ``window``). The
+    seat position sensor's noise is independent of the seat accelerometer's, which enters the
+    projected equations (as the inertial load ``b a_seat``); instruments driven by the
+    accelerometer carry that same noise and bias the instrumental-variable estimate (+4 % on
+    ``K[coll, grip]`` and ``K[grip, grip]`` at ``high`` noise on the female case,
+    docs/identifiability.md).
+
+    Parameters
+    ----------
+    time : ndarray of shape (n,)
+        s, uniform.
+    position : ndarray of shape (n, 3)
+        m, the seat's position, world frame.
+    window : float
+        s, the filter's length (at least 7 samples).
+
+    Returns
+    -------
+    ndarray of shape (n, 3)
+        m/s^2.
+    """
+    from scipy.signal import savgol_filter
+
+    dt = float(np.median(np.diff(time)))
+    m = max(7, int(round(window / dt)) | 1)
+    return savgol_filter(np.asarray(position, dtype=float), m, 4, deriv=2, delta=dt, axis=0)
+
+
 def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
-                       estimator: str = "iv", progress=None, extra=None, forces=None) -> Impedance:
+                       estimator: str = "iv", progress=None, extra=None, forces=None,
+                       instrument_input: np.ndarray | None = None, order: str = "auto") -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     The fit with the second-order terms (cubic potential, configuration-dependent damping) is
@@ -461,15 +494,36 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
     forces : ndarray of shape (n_kept, 2), optional
         The projected forces (:func:`reduced_forces` on the samples after ``trim``) when
         already made.
+    instrument_input : ndarray of shape (n, 3), optional
+        m/s^2, world frame: the seat acceleration that drives the instruments' model
+        (default: ``motion.seat_acceleration``, the one in the equations). An acceleration
+        measured independently of the seat accelerometer (:func:`seat_acceleration_from_position`)
+        keeps the accelerometer's noise, which is in the equations, out of the instruments.
+    order : {'auto', 'second', 'first'}
+        ``auto``: the rule above; ``second`` / ``first``: that fit (the several-record
+        estimator takes the first-order one on noisy records: the second-order regressors,
+        products of the noisy ``z``, ``ż``, bias it, -11 % on the grip stiffness at ``high``
+        and -0.8 % at ``low`` on the female case, against -0.4 % and -0.2 % first order).
 
     Returns
     -------
     Impedance
     """
+    if order not in ("auto", "second", "first"):
+        raise PilotdynError(f"impedance order must be 'auto', 'second' or 'first', got {order!r}")
     # the projection of each sample, made once for both fits
     forces = {} if forces is None else {"f": np.asarray(forces, dtype=float)}
-    full = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces, extra)
-    linear = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, 8, forces, extra)
+    if order == "second":
+        return _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces, extra,
+                                   instrument_input)
+    linear = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, 8, forces, extra,
+                                 instrument_input)
+    if order == "first":
+        from dataclasses import replace
+
+        return replace(linear, method=linear.method + "-linear")
+    full = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces, extra,
+                               instrument_input)
     se_full = np.r_[full.stiffness_stderr.ravel(), full.damping_stderr.ravel()]
     se_lin = np.r_[linear.stiffness_stderr.ravel(), linear.damping_stderr.ravel()]
     if np.all(np.isfinite(se_full)) and np.all(se_full <= 3.0 * se_lin):
@@ -481,7 +535,7 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
 
 def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
                         estimator: str = "iv", progress=None, nu: int = NU, forces=None,
-                        extra=None) -> Impedance:
+                        extra=None, instrument_input: np.ndarray | None = None) -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     Parameters
@@ -513,6 +567,8 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
         next on the same motion and ``trim``.
     extra : ndarray of shape (2, n_kept, m), optional
         Columns whose linear effect on the fit is returned as ``response``.
+    instrument_input : ndarray of shape (n, 3), optional
+        m/s^2, the seat acceleration driving the instruments (default the motion's).
 
     Returns
     -------
@@ -561,7 +617,8 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
         w = 1.0 / np.where(rms > 0, rms, 1.0)
         if estimator == "iv" and it >= 1:
             sim = _simulated_instruments(M, _sym(theta[2:5]), _sym(theta[5:8]), _seat_input(mechanism),
-                                         motion.time, motion.seat_acceleration)
+                                         motion.time, motion.seat_acceleration if instrument_input is None
+                                         else instrument_input)
             if sim is None:                                          # unstable first estimate: keep LS
                 break
             Zi = _design(sim[0][keep], sim[1][keep]).reshape(2, n, NU)[:, :, :nu]

@@ -43,15 +43,37 @@ from ..model.laws import JointLaw, parameter_layout
 from ..model.mechanism import N_LAW, Mechanism
 from .identifiability import Identifiability, analyse_regressor
 from .identification import POORLY_IDENTIFIABLE
-from .impedance import identify_impedance, impedance_of_law, tangent_map
+from .impedance import identify_impedance, impedance_of_law, seat_acceleration_from_position, tangent_map
 
 __all__ = ["RecordsIdentification", "identify_records", "impedance_design", "law_impedance_rows",
-           "PRELOAD_ASSUMPTION", "predicted_stderr", "stack", "INCONSISTENT_CHI2"]
+           "PRELOAD_ASSUMPTION", "predicted_stderr", "stack", "cocontraction_design", "COCONTRACTION_LABELS", "INCONSISTENCY_ALPHA", "inconsistency_threshold"]
 
-#: Reduced chi-square of the stack above which the records are called inconsistent with one law
-#: and the stiffnesses flagged ``records_inconsistent`` (measured on the female case, 4 records,
-#: ``low``: 1.2-3.4 without co-contraction, 7.8-30 with 3 N m of it; exact motion 5.5 without; docs/identifiability.md).
-INCONSISTENT_CHI2 = 6.0
+#: False-alarm probability of the records' consistency test: the stack's chi-square is compared
+#: with the (1 - alpha) quantile of the chi-square distribution with its degrees of freedom
+#: (6 impedance entries per record minus the shared parameters), so records consistent with one
+#: law are called inconsistent with probability alpha when their covariances are calibrated
+#: (measured false-alarm and detection rates in docs/identifiability.md).
+INCONSISTENCY_ALPHA = 0.01
+
+
+def inconsistency_threshold(dof: int, alpha: float = INCONSISTENCY_ALPHA) -> float:
+    """Reduced chi-square above which ``dof`` degrees of freedom call the records inconsistent.
+
+    Parameters
+    ----------
+    dof : int
+        Degrees of freedom of the stack (impedance entries minus shared parameters).
+    alpha : float
+        False-alarm probability.
+
+    Returns
+    -------
+    float
+        ``chi2.ppf(1 - alpha, dof) / dof``; inf for ``dof < 1`` (nothing to test).
+    """
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(1.0 - alpha, dof) / dof) if dof >= 1 else float("inf")
 PRELOAD_ASSUMPTION = ("each record's preload is its minimum-norm equilibrium preload: a co-contraction "
                       "(self-equilibrated preload) acts as a geometric stiffness that is taken for joint stiffness")
 _TRIU = np.triu_indices(2)
@@ -120,6 +142,41 @@ def impedance_design(mechanism: Mechanism, kind: str, gravity: np.ndarray):
     return A, np.r_[Kg[_TRIU], np.zeros(3)], m0
 
 
+#: Labels of the shared co-contraction moments (law coordinates, segment-fixed axes), N m.
+COCONTRACTION_LABELS = ("cocontraction shoulder x", "cocontraction shoulder y", "cocontraction shoulder z",
+                        "cocontraction elbow z", "cocontraction wrist x", "cocontraction wrist y")
+
+
+def cocontraction_design(mechanism: Mechanism) -> np.ndarray:
+    """How shared co-contraction moments enter one record's stiffness.
+
+    A co-contraction ``m_cc`` (N m on the six law coordinates, segment-fixed axes) acts at a
+    posture through its self-equilibrated part ``S_r m_cc``
+    (:func:`pilotdyn.model.dynamics.self_equilibrated`, the part that leaves ``q0`` a static
+    equilibrium), whose geometric stiffness is linear in it.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+        The arm on the collective (one record's posture).
+
+    Returns
+    -------
+    ndarray of shape (6, 6)
+        Column i: ``(K11, K12, K22, 0, 0, 0)`` per N m of moment i (rad⁻¹); zero damping rows.
+    """
+    from ..model.dynamics import self_equilibrated
+
+    out = np.zeros((6, N_LAW))
+    zero = np.zeros(3)
+    for i in range(N_LAW):
+        m = self_equilibrated(mechanism, np.eye(N_LAW)[i])
+        geo = JointLaw("lvo", np.zeros(len(parameter_layout("lvo")[0]))).with_preload(m)
+        K, _, _ = impedance_of_law(mechanism, geo, zero)
+        out[:3, i] = K[_TRIU]
+    return out
+
+
 @dataclass(frozen=True)
 class RecordsIdentification:
     """A law's stiffnesses and dampings shared by several records, each with its own preload.
@@ -150,6 +207,13 @@ class RecordsIdentification:
         ``{"fit": ..., "model": ...}`` with the inertia estimated: the standard errors with the
         factors held at their estimate, and the part the factors' uncertainty adds in
         quadrature.
+    dof : int
+        Degrees of freedom of the stack (impedance entries minus determined parameters).
+    chi2_threshold : float
+        :func:`inconsistency_threshold` of ``dof``: above it the records are called inconsistent.
+    cocontraction : (ndarray (6,), ndarray (6,)) or None
+        With ``cocontraction='shared'``: the shared co-contraction moments and their standard
+        errors, N m (inf: undetermined).
     """
 
     kind: str
@@ -164,6 +228,9 @@ class RecordsIdentification:
     method: str = "impedance-stack"
     inertia: object = None
     stderr_parts: dict | None = None
+    dof: int = 0
+    chi2_threshold: float = float("inf")
+    cocontraction: tuple | None = None
 
     def law(self, record: int = 0) -> JointLaw:
         """The identified law with record ``record``'s preload (kind ``*-bias``)."""
@@ -207,73 +274,96 @@ class RecordsIdentification:
         records = []
         for r, (m0, imp) in enumerate(zip(self.preloads, self.impedances)):
             entry = {"file": names[r] if names else None, "preload": m0.tolist(),
-                     "preload_source": "minimum-norm equilibrium preload (assumed)"}
+                     "preload_source": ("minimum-norm equilibrium preload (assumed)" if self.cocontraction is None
+                                        else "minimum-norm equilibrium preload + the self-equilibrated part of "
+                                             "the shared co-contraction (estimated)")}
             if imposed is not None and mechanisms is not None:
                 entry["impedance"] = imp.to_dict(mechanisms[r], imposed[r], gravity)
             else:
                 entry["impedance"] = imp.to_dict()
             records.append(entry)
+        out_cc = None
+        if self.cocontraction is not None:
+            out_cc = {"labels": list(COCONTRACTION_LABELS), "value": self.cocontraction[0].tolist(),
+                      "stderr": [float(e) if np.isfinite(e) else None for e in self.cocontraction[1]],
+                      "unit": "N m", "meaning": "co-contraction moments shared by the records (segment-fixed "
+                                                "axes); each record carries their self-equilibrated part"}
         out = {"law": self.kind, "method": self.method, "records": records, "parameters": params,
-                "reduced_chi2": self.reduced_chi2,
-                "condition_number": (self.identifiability.condition_number
-                                     if np.isfinite(self.identifiability.condition_number) else None),
-                "identifiability": self.identifiability.to_dict(),
-                "preload_assumption": PRELOAD_ASSUMPTION,
-                "records_consistent": bool(self.reduced_chi2 <= INCONSISTENT_CHI2 or len(self.preloads) < 2),
-                "axes": "segment-fixed: shoulder about the humerus frame (x long axis, z elbow flexion axis; "
-                        "Wu et al. 2005 second humerus frame), elbow about its flexion axis, wrist about "
-                        "hand-fixed axes (x along the handle, z along the hand)"}
+               "cocontraction": out_cc,
+               "reduced_chi2": self.reduced_chi2,
+               "condition_number": (self.identifiability.condition_number
+                                    if np.isfinite(self.identifiability.condition_number) else None),
+               "identifiability": self.identifiability.to_dict(),
+               "preload_assumption": (PRELOAD_ASSUMPTION if self.cocontraction is None else
+                                      "each record's preload is its minimum-norm equilibrium preload plus the "
+                                      "self-equilibrated part of a co-contraction shared by the records "
+                                      "(estimated)"),
+               "records_consistent": bool(self.reduced_chi2 <= self.chi2_threshold or len(self.preloads) < 2),
+               "consistency_test": {"dof": self.dof, "alpha": INCONSISTENCY_ALPHA,
+                                    "reduced_chi2_threshold": (self.chi2_threshold
+                                                               if np.isfinite(self.chi2_threshold) else None),
+                                    "meaning": "the records' impedances are called inconsistent with one law when "
+                                               "the stack's reduced chi-square exceeds the (1 - alpha) quantile of "
+                                               "chi2(dof)/dof"},
+               "axes": "segment-fixed: shoulder about the humerus frame (x long axis, z elbow flexion axis; "
+                       "Wu et al. 2005 second humerus frame), elbow about its flexion axis, wrist about "
+                       "hand-fixed axes (x along the handle, z along the hand)"}
         out["inertia"] = self.inertia.to_dict() if self.inertia is not None else {"mode": "nominal"}
         return out
 
 
-def stack(designs, impedances, kind: str):
+def stack(designs, impedances, kind: str, extra_labels=()):
     """Weighted least squares of the shared law on the records' impedances.
 
     Parameters
     ----------
-    designs : list of (A (6, n_p), known (6,))
-        Per record, :func:`impedance_design`'s first two outputs.
+    designs : list of (A (6, n_p), known (6,)) or (A, known, extra (6, n_e))
+        Per record, :func:`impedance_design`'s first two outputs; ``extra``: columns of further
+        unknowns shared by the records (the co-contraction moments, :func:`cocontraction_design`).
     impedances : list of (values (6,), covariance (6, 6))
         Per record, ``(K11, K12, K22, R11, R12, R22)`` and its covariance.
     kind : str
         The law.
+    extra_labels : list of str, optional
+        Labels of the ``extra`` unknowns.
 
     Returns
     -------
-    values, stderr : ndarray of shape (n_k,)
-        Of the stiffnesses and dampings.
+    values, stderr : ndarray of shape (n_k + n_e,)
+        Of the stiffnesses and dampings (then the extra unknowns).
     identifiability : Identifiability
     reduced_chi2 : float
     cov : ndarray of shape (n_k, n_k)
+    dof : int
+        Impedance entries minus the rank of the stack (0: nothing left to test consistency).
     """
     params, _ = parameter_layout(kind)
     keep = np.array([p.name in ("k", "r") for p in params])
-    A = np.vstack([d[0][:, keep] for d in designs])
+    A = np.vstack([np.hstack([d[0][:, keep]] + ([d[2]] if len(d) > 2 else [])) for d in designs])
     y = np.concatenate([v - d[1] for (v, _), d in zip(impedances, designs)])
     L = cholesky(np.linalg.inv(block_diag(*[c for _, c in impedances])))     # W = Lᵀ L
     Aw, yw = L @ A, L @ y
     scale = np.linalg.norm(Aw, axis=0)
+    labels = [p.label for p in params if p.name in ("k", "r")] + list(extra_labels)
     if np.any(scale == 0):
-        raise PilotdynError(f"parameter {[p for p in params if p.name in ('k', 'r')][int(np.argmin(scale))].label} "
-                            f"does not enter the records' impedance")
+        raise PilotdynError(f"parameter {labels[int(np.argmin(scale))]} does not enter the records' impedance")
     U, s, Vt = np.linalg.svd(Aw / scale, full_matrices=True)
     r = int(np.sum(s > 1e-12 * s[0]))
     x = Vt[:r].T @ ((U[:, :r].T @ yw) / s[:r]) / scale                # minimum norm if rank-deficient
-    dof = max(len(yw) - len(x), 1)
-    chi2 = float(np.sum((Aw @ x - yw) ** 2)) / dof
+    dof = len(yw) - r
+    chi2 = float(np.sum((Aw @ x - yw) ** 2)) / max(dof, 1)
     cov = ((Vt[:r].T / s[:r] ** 2) @ Vt[:r]) / np.outer(scale, scale) * max(1.0, chi2)
     if r < len(x):                                                     # directions no record determines
         null = np.any(np.abs(Vt[r:]) > 1e-9, axis=0)
         cov[null, :] = np.inf
         cov[:, null] = np.inf
-    labels = [p.label for p in params if p.name in ("k", "r")]
     ident = analyse_regressor(Aw, yw, x, labels, blocks=0, sigma=float(np.sqrt(max(1.0, chi2))))
-    return x, np.sqrt(np.diag(cov)), ident, chi2, cov
+    return x, np.sqrt(np.diag(cov)), ident, chi2, cov, dof
 
 
 def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: float = 1.0,
-                     inertia: float | None = None) -> RecordsIdentification:
+                     inertia: float | None = None, seat_positions=None, cocontraction: str = "none",
+                     impedance_order: str = "first") -> RecordsIdentification:
     """Identify one law (shared ``k``, ``r``) from several records (module docstring).
 
     Parameters
@@ -293,6 +383,27 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
         ``--inertia estimate``: the prior relative standard deviation of the body's inertial
         factors (``--body-uncertainty``, ``--collective-uncertainty``), estimated with the law (:func:`stack_inertia`);
         None: the body model as given.
+    seat_positions : list of ndarray of shape (n, 3), optional
+        m, each record's measured seat position: its second derivative drives the
+        instruments of the record's impedance (:func:`pilotdyn.estimation.impedance.seat_acceleration_from_position`),
+        so the seat accelerometer's noise, which is in the equations, is not in the instruments
+        too. Without it, the accelerometer drives them (biased at high noise).
+    impedance_order : {'first', 'second', 'auto'}
+        Of each record's impedance fit (:func:`pilotdyn.estimation.impedance.identify_impedance`).
+        ``first`` (default): on noisy records the second-order terms' regressors (products of
+        the noisy ``z``, ``ż``) bias the fit (female case: -11 % on the grip stiffness at
+        ``high``, -0.8 % at ``low``; first order -0.4 % and -0.2 %); ``second`` for exact or
+        nearly exact motion of large amplitude, where the first-order model's own error (0.4 %
+        on 6 s of ``table12-xyz``) is what is left.
+    cocontraction : {'none', 'shared'}
+        ``none``: each record's preload is its minimum-norm equilibrium preload
+        (:data:`PRELOAD_ASSUMPTION`). ``shared``: the records also share co-contraction moments
+        ``m_cc`` (six, N m, segment-fixed axes) whose self-equilibrated part at each posture is
+        added (:func:`cocontraction_design`) and estimated with ``k`` and ``r``. Each record's
+        own co-contraction cannot be determined (4 moments against its 3 stiffness entries,
+        which ``k`` enters too); a shared one needs records whose stiffness entries outnumber
+        the 6 stiffnesses and 6 moments (more than 4 records; with 4 the stiffness part is square
+        and nothing is left to test it).
 
     Returns
     -------
@@ -308,8 +419,14 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
                             f"not {kind}")
     if len(mechanisms) != len(motions) or not motions:
         raise PilotdynError("give one motion per record")
+    if cocontraction not in ("none", "shared"):
+        raise PilotdynError(f"cocontraction must be 'none' or 'shared', got {cocontraction!r}")
+    if cocontraction == "shared" and inertia is not None:
+        raise PilotdynError("a shared co-contraction is not estimated together with the inertia (--inertia estimate)")
+    if seat_positions is not None and len(seat_positions) != len(motions):
+        raise PilotdynError("give one seat position per record")
     impedances, designs, preloads, phis = [], [], [], []
-    for mech, motion in zip(mechanisms, motions):
+    for r, (mech, motion) in enumerate(zip(mechanisms, motions)):
         extra = forces = None
         if inertia is not None:
             from .inertia import inertial_parameters, reduced_inertia_regressor
@@ -318,20 +435,39 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
             extra = reduced_inertia_regressor(mech, motion.q[keep], motion.v[keep], motion.a[keep],
                                               motion.seat_acceleration[keep])
             forces = (extra @ inertial_parameters(mech)).T                # the projected forces, (n, 2)
-        imp = identify_impedance(mech, motion, trim=trim, extra=extra, forces=forces)
+        inst = None
+        if seat_positions is not None:
+            pos = np.asarray(seat_positions[r], dtype=float)
+            if pos.shape != (motion.time.size, 3):
+                raise PilotdynError(f"record {r + 1}: the seat position has shape {pos.shape}, the motion "
+                                    f"{motion.time.size} samples")
+            inst = seat_acceleration_from_position(motion.time, pos)
+        imp = identify_impedance(mech, motion, trim=trim, extra=extra, forces=forces, order=impedance_order,
+                                 instrument_input=inst)
         A, known, m0 = impedance_design(mech, kind, gravity)
         impedances.append(imp)
-        designs.append((A, known))
+        designs.append((A, known, cocontraction_design(mech)) if cocontraction == "shared" else (A, known))
         preloads.append(m0)
     obs = [(np.r_[imp.stiffness[_TRIU], imp.damping[_TRIU]], imp.covariance) for imp in impedances]
     estimate = parts = None
     if inertia is None:
-        x, se, ident, chi2, _ = stack(designs, obs, kind)
+        x, se, ident, chi2, _, dof = stack(designs, obs, kind,
+                                           COCONTRACTION_LABELS if cocontraction == "shared" else ())
     else:
         x, se, ident, chi2, estimate, se_fit, preloads = stack_inertia(
             mechanisms, kind, gravity, obs, [imp.response for imp in impedances], inertia)
         parts = {"fit": se_fit, "model": np.sqrt(np.clip(se**2 - se_fit**2, 0.0, None))}
+        dof = 6 * len(obs) - x.size                   # the factors' share of the fit not counted
+    threshold = inconsistency_threshold(dof)
     params = tuple(p for p in parameter_layout(kind)[0] if p.name in ("k", "r"))
+    cc = None
+    if cocontraction == "shared":
+        from ..model.dynamics import self_equilibrated
+
+        m_cc, se_cc = x[len(params):], se[len(params):]
+        x, se = x[:len(params)], se[:len(params)]
+        cc = (m_cc, se_cc)
+        preloads = [m0 + self_equilibrated(mech, m_cc) for m0, mech in zip(preloads, mechanisms)]
     undetermined = ident.flagged()
     flags = []
     for p, v, e in zip(params, x, se):
@@ -342,14 +478,15 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
             f.append("non_physical")
         if p.label in undetermined:
             f.append("undetermined_combination")
-        if p.name == "k" and chi2 > INCONSISTENT_CHI2 and len(motions) > 1:
+        if p.name == "k" and chi2 > threshold and len(motions) > 1:
             # the records disagree beyond their errors: a co-contraction unlike the minimum-norm
             # preload (a geometric stiffness taken for k), or a law that changes with posture
             f.append("records_inconsistent")
         flags.append(tuple(f))
     return RecordsIdentification(kind=kind, parameters=params, values=x, stderr=se, flags=tuple(flags),
                                  preloads=tuple(preloads), impedances=tuple(impedances),
-                                 identifiability=ident, reduced_chi2=chi2, inertia=estimate, stderr_parts=parts)
+                                 identifiability=ident, reduced_chi2=chi2, inertia=estimate, stderr_parts=parts,
+                                 dof=dof, chi2_threshold=threshold, cocontraction=cc)
 
 
 def stack_inertia(mechanisms, kind: str, gravity: np.ndarray, impedances, responses, fraction):

@@ -74,7 +74,7 @@ _SCHEMA = {
                            "handle_radius": _POSITIVE},
     "excitation": {"axes": Field(STRING, "z"), "rms_acceleration": Field(NUMBER, 1.0),
                    "band": Field(vector(2)), "order": Field(INTEGER, 6), "ramp": Field(NUMBER, 1.0),
-                   "seed": Field(INTEGER, 0)},
+                   "seed": Field(INTEGER, 0), "weights": Field(_VEC3)},
     "noise": {"level": Field(Kind("none, low, high or a non-negative number", _noise_level), "none"),
               "seed": Field(INTEGER, 0, minimum=0), "cutoff": Field(NUMBER, 5.0, positive=True, unit="Hz"),
               "channels": Field(one_of(*NOISE_CHANNEL_SETS), "all")},
@@ -259,6 +259,8 @@ def _vibration_test(doc: dict, top: dict) -> VibrationTest:
     ex_kwargs = _given(_read(doc, "excitation"))
     if "band" in ex_kwargs:
         ex_kwargs["band"] = tuple(ex_kwargs["band"])
+    if "weights" in ex_kwargs:
+        ex_kwargs["weights"] = tuple(ex_kwargs["weights"])
     excitation = SeatExcitation(**ex_kwargs)
     law, cocontraction = _parse_law(doc)
     if top["gravity"] and np.any(law.preload != 0.0):

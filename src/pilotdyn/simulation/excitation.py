@@ -21,7 +21,7 @@ from ..errors import ScenarioError
 
 __all__ = ["SeatExcitation", "SeatMotion", "seat_motion"]
 
-AXES = {"z": (2,), "xyz": (0, 1, 2)}
+AXES = {"z": (2,), "xyz": (0, 1, 2), "x": (0,), "y": (1,), "xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 
 
 @dataclass(frozen=True)
@@ -30,10 +30,10 @@ class SeatExcitation:
 
     Attributes
     ----------
-    axes : {'z', 'xyz'}
-        Heave only, or all three translations (independent draws of equal RMS).
+    axes : {'z', 'xyz', 'x', 'y', 'xy', 'xz', 'yz'}
+        The excited translations (independent draws): heave only, all three, or another subset.
     rms_acceleration : float
-        m/s^2, RMS of each excited axis's acceleration after the ramp.
+        m/s^2, RMS of each excited axis's acceleration after the ramp (times its weight).
     band : (float, float)
         Hz, band-pass edges of the displacement.
     order : int
@@ -42,6 +42,10 @@ class SeatExcitation:
         s, duration of the smooth start-up.
     seed : int
         Seed of the random draw.
+    weights : (float, float, float)
+        Per axis x, y, z, in [0, 1]: the fraction of ``rms_acceleration`` that axis gets (the
+        rig's amplitude is never exceeded); default 1 for every excited axis. ``pilotdyn
+        design`` chooses them.
     """
 
     axes: str = "z"
@@ -50,10 +54,17 @@ class SeatExcitation:
     order: int = 6
     ramp: float = 1.0
     seed: int = 0
+    weights: tuple = (1.0, 1.0, 1.0)
 
     def __post_init__(self):
         if self.axes not in AXES:
-            raise ScenarioError(f"excitation.axes must be 'z' or 'xyz', got {self.axes!r}")
+            raise ScenarioError(f"excitation.axes must be one of {', '.join(repr(a) for a in AXES)}, got {self.axes!r}")
+        w = tuple(float(x) for x in self.weights)
+        if len(w) != 3 or not all(np.isfinite(x) and 0.0 <= x <= 1.0 for x in w):
+            raise ScenarioError(f"excitation.weights must be 3 numbers in [0, 1] (x, y, z), got {self.weights!r}")
+        if not any(w[i] > 0 for i in AXES[self.axes]):
+            raise ScenarioError(f"excitation.weights {list(w)} leave every excited axis ({self.axes}) at zero")
+        object.__setattr__(self, "weights", w)
         if not np.isfinite(self.rms_acceleration) or self.rms_acceleration <= 0:
             raise ScenarioError(f"excitation.rms_acceleration must be positive, got {self.rms_acceleration}")
         lo, hi = (float(b) for b in self.band)
@@ -152,7 +163,7 @@ def seat_motion(excitation: SeatExcitation, duration: float, step: float) -> Sea
         d, dd, ddd = series
         # RMS of the stationary acceleration, from Parseval on the harmonics
         rms = np.sqrt(2.0 * np.sum(np.abs(omega**2 * coeff) ** 2))
-        scale = excitation.rms_acceleration / rms
+        scale = excitation.rms_acceleration * excitation.weights[axis] / rms
         d, dd, ddd = (np.append(x, x[0]) * scale for x in (d, dd, ddd))
         pos[:, axis] = w * d
         vel[:, axis] = dw * d + w * dd

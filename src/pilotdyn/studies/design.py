@@ -1,6 +1,7 @@
 """Design of identification tests (issue 15, item 3): ``pilotdyn design``.
 
-Which N records (collective positions: lever elevation, hinge height and fore-aft position)
+Which N records (collective positions: lever elevation, hinge height and fore-aft position;
+and each record's seat excitation: the excited axes and their share of the rig's amplitude)
 determine a law's stiffnesses and dampings best, before any test is run.
 
 The prediction. Each record determines its 2 × 2 impedance (:mod:`pilotdyn.estimation.impedance`)
@@ -8,16 +9,19 @@ with a covariance ``C``; the law's ``k``, ``r`` enter it linearly through the re
 (:func:`pilotdyn.estimation.records.impedance_design`), so the predicted covariance of the
 law from records ``S`` is ``(Σ_{c∈S} A_cᵀ C_c⁻¹ A_c)⁻¹``. ``C`` is measured once: the
 scenario itself is simulated, given one noise draw at the chosen level on every channel,
-reconstructed, and its impedance covariance taken (a one-draw Monte Carlo). For another
-posture ``C`` is scaled with the impedance (the relative precision of ``K_z``, ``R_z`` is
-kept; what the measurement noise sets, as it is a fraction of each channel's RMS). The law's
-values are the scenario's (a locally optimal design, as any for a model nonlinear in its
-posture).
+reconstructed, and its impedance covariance taken by the estimator the records will be
+combined with (first-order fit, instruments from the seat position; a Monte Carlo of
+``DRAWS`` draws, covariances averaged). This is done once per candidate excitation
+(:data:`EXCITATIONS`, at the scenario's posture), because the excitation's direction sets which
+combinations of ``K_z``, ``R_z`` are measured precisely. For another posture ``C`` is scaled
+with the impedance (the relative precision of ``K_z``, ``R_z`` is kept; what the measurement
+noise sets, as it is a fraction of each channel's RMS). The law's values are the scenario's
+(a locally optimal design, as any for a model nonlinear in its posture).
 
 The criterion: **D-optimal** — the set maximises ``log det`` of the information of the
 relative parameters ``k/k0``, ``r/r0`` (the volume of the confidence ellipsoid, independent
-of units), over every N-subset of the candidates (exhaustive when there are at most 20 000,
-else greedy then exchange passes).
+of units), over every N-subset of the candidate records (posture × excitation; exhaustive
+when there are at most 20 000 subsets, else greedy then exchange passes).
 
 The candidates: lever elevation 25–55° and the hinge moved up to 6 cm up, down, fore and aft,
 each kept when reachable and plausible: the arm reaches the handle (``place_arm``), the elbow
@@ -46,7 +50,7 @@ from ..simulation.measurement import apply_measurement_noise
 from ..simulation.run import run_scenario
 
 __all__ = ["Candidate", "Design", "candidates", "design_records", "scenario_text", "ELEVATIONS_DEG",
-           "HINGE_OFFSETS"]
+           "HINGE_OFFSETS", "EXCITATIONS", "excitation_label"]
 
 #: deg, lever elevations tried.
 ELEVATIONS_DEG = (25.0, 35.0, 45.0, 55.0)
@@ -54,6 +58,12 @@ ELEVATIONS_DEG = (25.0, 35.0, 45.0, 55.0)
 HINGE_OFFSETS = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.06), (0.0, 0.0, -0.05), (-0.06, 0.0, 0.0), (0.05, 0.0, 0.0))
 #: A parameter whose predicted relative standard error exceeds this is flagged undeterminable.
 UNDETERMINABLE = 0.10
+#: Candidate seat excitations: (axes, weights x, y, z as fractions of the scenario's rms_acceleration).
+EXCITATIONS = (("xyz", (1.0, 1.0, 1.0)), ("x", (1.0, 1.0, 1.0)), ("y", (1.0, 1.0, 1.0)), ("z", (1.0, 1.0, 1.0)),
+               ("xy", (1.0, 1.0, 1.0)), ("xz", (1.0, 1.0, 1.0)), ("yz", (1.0, 1.0, 1.0)),
+               ("xyz", (1.0, 0.5, 0.5)), ("xyz", (0.5, 1.0, 0.5)), ("xyz", (0.5, 0.5, 1.0)))
+#: Noise draws of the covariance prediction per excitation.
+DRAWS = 2
 
 
 @dataclass(frozen=True)
@@ -243,6 +253,9 @@ class Design:
     Attributes
     ----------
     chosen : tuple of Candidate
+        The chosen records' postures.
+    excitations : tuple of (str, tuple)
+        Each chosen record's excitation ``(axes, weights)`` (:data:`EXCITATIONS`).
     parameters : tuple of Parameter
         The law's stiffnesses and dampings.
     prior : ndarray of shape (n_k,)
@@ -254,10 +267,17 @@ class Design:
     criterion : str
     log_det : float
     reference_covariance : ndarray of shape (6, 6)
-        The measured impedance covariance of the scenario's own record.
+        The measured impedance covariance of the scenario's own record (its own excitation).
+    level : str or float
+        The noise of the prediction.
+    suggestions : dict
+        Per undeterminable parameter: what test would determine it.
+    excitation_covariances : dict
+        Excitation label -> measured impedance covariance (6, 6) at the scenario's posture.
     """
 
     chosen: tuple
+    excitations: tuple
     parameters: tuple
     prior: np.ndarray
     predicted_stderr: np.ndarray
@@ -267,6 +287,32 @@ class Design:
     reference_covariance: np.ndarray
     level: object
     suggestions: dict
+    excitation_covariances: dict
+
+
+def excitation_label(axes: str, weights) -> str:
+    """``"xyz"`` or ``"xyz (0.5, 1, 0.5)"``: an excitation's axes and, when not all 1, its weights."""
+    w = [float(x) for x in weights]
+    if all(w[i] == 1.0 for i in range(3)):
+        return axes
+    return f"{axes} ({', '.join(f'{x:g}' for x in w)})"
+
+
+def _measured_covariance(scenario, excitation, mech, level, seed: int, progress=None):
+    """Mean impedance covariance (6, 6) of ``DRAWS`` noisy draws of the scenario with ``excitation``,
+    by the several-record estimator (first order, instruments from the seat position)."""
+    from ..estimation.impedance import seat_acceleration_from_position
+
+    sc = scenario.with_test(excitation=excitation)
+    exact = run_scenario(sc, progress=progress, noise_level="none")
+    covs = []
+    for d in range(DRAWS):
+        noisy = apply_measurement_noise(exact, level, seed + 7919 * d, scenario.test.noise.cutoff, "all")
+        motion = reconstruct(mech, noisy, gravity=exact.truth.gravity)
+        imp = identify_impedance(mech, motion, order="first",
+                                 instrument_input=seat_acceleration_from_position(noisy.time, noisy.seat_position))
+        covs.append(imp.covariance)
+    return np.mean(covs, axis=0), exact
 
 
 def _cov_for(impedance, ref_imp, ref_cov):
@@ -327,67 +373,84 @@ def design_records(scenario, kind: str, n_records: int, level="low", seed: int =
     prior = np.array([law.parameter_value(p) for p in shared])
     if np.any(prior <= 0):
         raise PilotdynError("the scenario's law must give every stiffness and damping a positive value (the prior)")
-    # the reference covariance: one noisy draw of the scenario's own record
-    exact = run_scenario(scenario, progress=progress, noise_level="none")
+    # the measured covariances: noisy draws of the scenario's own posture, once per excitation
     mech0 = scenario.model.build_mechanism()
-    noisy = apply_measurement_noise(exact, level, seed, scenario.test.noise.cutoff, "all")
-    imp = identify_impedance(mech0, reconstruct(mech0, noisy, gravity=exact.truth.gravity))
+    ex0 = scenario.test.excitation
+    ref_cov, exact = _measured_covariance(scenario, ex0, mech0, level, seed, progress)
     iu = np.triu_indices(2)
     g = exact.truth.gravity
     K0, R0, _ = impedance_of_law(mech0, exact.truth.law, g)
     ref_imp = np.r_[K0[iu], R0[iu]]
-    ref_cov = imp.covariance
+    exc_cov = {}
+    for axes, weights in EXCITATIONS:
+        e = replace(ex0, axes=axes, weights=tuple(weights))
+        exc_cov[excitation_label(axes, weights)] = (ref_cov if (e.axes, e.weights) == (ex0.axes, ex0.weights)
+                                                    else _measured_covariance(scenario, e, mech0, level, seed,
+                                                                              progress)[0])
     cands = candidates(scenario, kind, place_pilot_check, progress)
-    F = [_information(c, keep, prior, ref_imp, ref_cov) for c in cands]
+    # candidate records: every posture with every excitation
+    pairs = [(ci, ei) for ci in range(len(cands)) for ei in range(len(EXCITATIONS))]
+    labels = [excitation_label(*e) for e in EXCITATIONS]
+    F = [_information(cands[ci], keep, prior, ref_imp, exc_cov[labels[ei]]) for ci, ei in pairs]
     c0 = scenario.model.cockpit.collective
     own = _information(Candidate(c0.elevation, np.asarray(c0.hinge),
                                  scenario, {}, *impedance_design(mech0, kind, g)[:2], ref_imp, 0, 0),
                        keep, prior, ref_imp, ref_cov)
-    n = min(n_records, len(cands))
+    n = min(n_records, len(pairs))
     ridge = 1e-12 * np.trace(sum(F)) / len(F)
 
     def logdet(idx):
         sign, val = np.linalg.slogdet(sum(F[i] for i in idx) + ridge * np.eye(F[0].shape[0]))
         return val if sign > 0 else -np.inf
 
-    combos = list(itertools.combinations(range(len(cands)), n)) if _ncomb(len(cands), n) <= 20000 else None
+    def distinct(idx):                                   # one record per posture
+        return len({pairs[i][0] for i in idx}) == len(idx)
+
+    combos = (list(itertools.combinations(range(len(pairs)), n)) if _ncomb(len(pairs), n) <= 20000 else None)
     if combos is not None:
-        best = max(combos, key=logdet)
+        best = max((c for c in combos if distinct(c)), key=logdet)
     else:                                                               # greedy, then exchange
         best = []
         for _ in range(n):
-            best.append(max((i for i in range(len(cands)) if i not in best), key=lambda i: logdet(best + [i])))
+            best.append(max((i for i in range(len(pairs)) if distinct(best + [i])), key=lambda i: logdet(best + [i])))
         improved = True
         while improved:
             improved = False
             for j in range(n):
-                for i in range(len(cands)):
-                    if i in best:
-                        continue
+                for i in range(len(pairs)):
                     trial = best[:j] + [i] + best[j + 1:]
+                    if i in best or not distinct(trial):
+                        continue
                     if logdet(trial) > logdet(best) + 1e-9:
                         best, improved = trial, True
         best = tuple(best)
     Ftot = sum(F[i] for i in best)
     se = _stderr(Ftot, prior)
-    # what would determine an undeterminable parameter: the candidate that most reduces it if added
+    # what would determine an undeterminable parameter: the record that most reduces it if added,
+    # and the duration that would bring the chosen records to the threshold (se ~ 1/sqrt(duration))
     suggestions = {}
     for j, p in enumerate(shared):
         if se[j] > UNDETERMINABLE * prior[j]:
-            gains = [(_stderr(Ftot + F[i], prior)[j], i) for i in range(len(cands)) if i not in best]
+            gains = [(_stderr(Ftot + F[i], prior)[j], i) for i in range(len(pairs)) if i not in best]
             if gains:
                 s_new, i_best = min(gains)
-                c = cands[i_best]
+                c = cands[pairs[i_best][0]]
+                ratio = float(se[j] / (UNDETERMINABLE * prior[j]))
                 suggestions[p.label] = {
                     "predicted_relative_stderr": float(se[j] / prior[j]),
                     "one_more_record": {"elevation_deg": float(np.rad2deg(c.elevation)), "hinge": c.hinge.tolist(),
+                                        "excitation": labels[pairs[i_best][1]],
                                         "predicted_relative_stderr": float(s_new / prior[j])},
-                    "advice": ("the records move this coordinate little: a posture or excitation that rotates the "
-                               "joint about this axis (see one_more_record), or longer records (the standard error "
-                               "falls as 1/sqrt(duration))")}
-    return Design(chosen=tuple(cands[i] for i in best), parameters=shared, prior=prior, predicted_stderr=se,
-                  single_record_stderr=_stderr(own, prior), criterion="D-optimal", log_det=float(logdet(best)),
-                  reference_covariance=ref_cov, level=level, suggestions=suggestions)
+                    "duration_factor_for_threshold": ratio**2 if np.isfinite(ratio) else None,
+                    "advice": ("the records move this coordinate little: one more record (one_more_record: a posture "
+                               "and excitation that rotate the joint about this axis), or records "
+                               "duration_factor_for_threshold times longer (the standard error falls as "
+                               "1/sqrt(duration))")}
+    return Design(chosen=tuple(cands[pairs[i][0]] for i in best),
+                  excitations=tuple(EXCITATIONS[pairs[i][1]] for i in best), parameters=shared, prior=prior,
+                  predicted_stderr=se, single_record_stderr=_stderr(own, prior), criterion="D-optimal",
+                  log_det=float(logdet(best)), reference_covariance=ref_cov, level=level, suggestions=suggestions,
+                  excitation_covariances=exc_cov)
 
 
 def _ncomb(n, k):
@@ -431,10 +494,14 @@ def write_design(design: Design, scenario, out_dir, kind: str) -> list:
         rec = {k: v for k, v in doc.items() if k not in ("subject", "arm", "cockpit", "subject_file")}
         rec["name"] = f"{doc.get('name', 'scenario')}-record-{i + 1}"
         rec["description"] = (f"pilotdyn design record {i + 1} of {len(design.chosen)}: lever elevation "
-                              f"{np.rad2deg(c.elevation):.1f} deg, hinge {np.round(c.hinge, 4).tolist()} m")
+                              f"{np.rad2deg(c.elevation):.1f} deg, hinge {np.round(c.hinge, 4).tolist()} m, "
+                              f"excitation {excitation_label(*design.excitations[i])}")
         rec.update(c.tables)
         exc = dict(rec.get("excitation", {}))
         exc["seed"] = int(exc.get("seed", 0)) + i            # independent excitations
+        axes, weights = design.excitations[i]
+        exc["axes"] = axes
+        exc["weights"] = [float(w) for w in weights]
         rec["excitation"] = exc
         path = out / f"record-{i + 1}.toml"
         with atomic_path(path) as tmp:
@@ -442,6 +509,8 @@ def write_design(design: Design, scenario, out_dir, kind: str) -> list:
                            encoding="utf-8")
         written.append(path)
         records.append({"file": path.name, "elevation_deg": float(np.rad2deg(c.elevation)), "hinge": c.hinge.tolist(),
+                        "excitation": {"axes": design.excitations[i][0],
+                                       "weights": [float(w) for w in design.excitations[i][1]]},
                         "elbow_flexion_deg": c.elbow_deg, "wrist_bend_deg": c.wrist_deg, "check": c.note or
                         "arm placed (place_arm)", "predicted_impedance": c.impedance.tolist()})
     params = []
@@ -454,9 +523,16 @@ def write_design(design: Design, scenario, out_dir, kind: str) -> list:
                        "undeterminable": bool(se > UNDETERMINABLE * design.prior[j])})
     write_json(out / "design.json", {
         "criterion": design.criterion, "criterion_meaning": "D-optimal: maximal log det of the information of the "
-        "relative parameters k/k0, r/r0 over every subset of the candidate postures", "log_det": design.log_det,
+        "relative parameters k/k0, r/r0 over every subset of the candidate records (posture x excitation, one record "
+        "per posture)", "log_det": design.log_det,
         "law": kind, "records": records, "noise": design.level, "parameters": params,
         "undeterminable": design.suggestions, "estimator": "impedance-stack (pilotdyn identify record-*.h5)",
-        "prediction": "each record's impedance covariance scaled from one noisy draw of the scenario's own record"})
+        "prediction": (f"each record's impedance covariance: the mean of {DRAWS} noisy draws of the scenario's posture "
+                       "with that record's excitation (first-order fit, instruments from the seat position), "
+                       "scaled with the posture's impedance"),
+        "excitations": {k: {"impedance_stderr": np.sqrt(np.diag(v)).tolist()}
+                        for k, v in design.excitation_covariances.items()},
+        "excitations_meaning": "candidate excitations: the measured standard errors of (K11, K12, K22, R11, R12, R22) "
+                               "at the scenario's posture (N m/rad, N m s/rad)"})
     written.append(out / "design.json")
     return written

@@ -33,7 +33,7 @@ def test_design_determines_what_one_record_cannot(tmp_path):
 
     assert len(d.excitations) == 3 and all(e in EXCITATIONS for e in d.excitations)
     for f, (axes, weights) in zip(files[:3], d.excitations):
-        ex = load_scenario(f).excitation
+        ex = load_scenario(f).test.excitation
         assert ex.axes == axes and np.allclose(ex.weights, weights)
     assert set(d.excitation_covariances) >= {"xyz", "y", "z"}
     info = __import__("json").loads(files[-1].read_text())

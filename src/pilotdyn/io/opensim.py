@@ -48,6 +48,27 @@ def _sub(parent, tag, text=None, **attrib):
     return e
 
 
+def _model_element(doc, name: str, credits: str, gravity: str):
+    """The ``Model`` element of ``doc`` with its header: credits, SI units, gravity, ground."""
+    model = _sub(doc, "Model", name=name)
+    _sub(model, "credits", credits)
+    _sub(model, "length_units", "meters")
+    _sub(model, "force_units", "N")
+    _sub(model, "gravity", gravity)
+    _sub(model, "Ground", name="ground")
+    return model
+
+
+def _body(bodies, name: str, mass: float, com, inertia):
+    """A ``Body``: mass (kg), mass centre (m, body frame), inertia (3, 3) about the mass centre."""
+    b = _sub(bodies, "Body", name=name)
+    _sub(b, "mass", f"{mass:.17g}")
+    _sub(b, "mass_center", _v(com))
+    I = inertia
+    _sub(b, "inertia", _v([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]))
+    return b
+
+
 def _custom_joint(joints, name, parent_path, child_path, offset, coords, rotations, translations=()):
     """CustomJoint: coordinates = [(name, default, (lo, hi) or None, kind)] in order."""
     j = _sub(joints, "CustomJoint", name=name)
@@ -125,20 +146,11 @@ def osim_tree(pilot, q=None, name: str = "pilotdyn_pilot") -> ET.ElementTree:
     value = dict(zip(pilot.coordinates, q))
     subject = pilot.subject
     doc = ET.Element("OpenSimDocument", Version="40000")
-    model = _sub(doc, "Model", name=name)
-    _sub(model, "credits", f"pilotdyn: {subject.sex}, {subject.height:.3f} m, {subject.body_mass:.1f} kg; "
-                           "segments from de Leva (1996), Table 4")
-    _sub(model, "length_units", "meters")
-    _sub(model, "force_units", "N")
-    _sub(model, "gravity", f"0 0 {-STANDARD_GRAVITY!r}")
-    _sub(model, "Ground", name="ground")
+    model = _model_element(doc, name, f"pilotdyn: {subject.sex}, {subject.height:.3f} m, {subject.body_mass:.1f} kg; "
+                                      "segments from de Leva (1996), Table 4", f"0 0 {-STANDARD_GRAVITY!r}")
     bodies = _sub(_sub(model, "BodySet", name="bodyset"), "objects")
     for body, seg in subject.segments.items():
-        b = _sub(bodies, "Body", name=body)
-        _sub(b, "mass", f"{seg.mass:.17g}")
-        _sub(b, "mass_center", _v(seg.com))
-        I = seg.inertia
-        _sub(b, "inertia", _v([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]))
+        _body(bodies, body, seg.mass, seg.com, seg.inertia)
     joints = _sub(_sub(model, "JointSet", name="jointset"), "objects")
     root = [(c, value[c], None, "translational" if c.startswith("root_t") else "rotational")
             for c in pilot.coordinates[:6]]
@@ -287,86 +299,116 @@ def arm_osim_tree(mechanism, law, mounts=(), seat_time=None, seat_position=None,
         If the law is not linear (``lv`` family), a coordinate has a preload but no stiffness
         (no rest length can express it), or the mechanism is not pilotdyn's own.
     """
+    _check_exportable(mechanism, law)
+    doc = ET.Element("OpenSimDocument", Version="40000")
+    model = _model_element(doc, name, "pilotdyn: the arm-collective mechanism (docs/mechanism.md, docs/opensim.md)",
+                           _v(gravity))
+    _arm_bodies(_sub(_sub(model, "BodySet", name="bodyset"), "objects"), mechanism)
+    _arm_joints(_sub(_sub(model, "JointSet", name="jointset"), "objects"), mechanism,
+                _seat_prescription(seat_time, seat_position))
+    _grasp(_sub(_sub(model, "ConstraintSet", name="constraintset"), "objects"), mechanism.constraint)
+    _law_forces(_sub(_sub(model, "ForceSet", name="forceset"), "objects"), law)
+    _imu_frames(_sub(model, "components"), mounts)
+    ET.indent(doc)
+    return ET.ElementTree(doc)
+
+
+def _check_exportable(mechanism, law) -> None:
+    """:class:`ConfigurationError` unless the mechanism is pilotdyn's own and the law linear."""
     from ..errors import ConfigurationError
-    from ..model.mechanism import COORDINATES, LAW_COORDINATES
+    from ..model.mechanism import COORDINATES
 
     if mechanism.pose is None:
         raise ConfigurationError("only pilotdyn's own mechanism is exported; an .osim arm model is one already")
     if not law.is_linear:
         raise ConfigurationError(f"law {law.kind} is not linear: a SpringGeneralizedForce carries the lv laws "
                                  "(lvi, lvo, with or without bias) only")
-    m = mechanism.model
-    jp = {m.names[i]: m.jointPlacements[i] for i in range(1, m.njoints)}
-    inertia = {body: m.inertias[mechanism.body_joints[body]]
-               for body in ("upper_arm", "forearm", "hand", "handle", "collective")}
-    doc = ET.Element("OpenSimDocument", Version="40000")
-    model = _sub(doc, "Model", name=name)
-    _sub(model, "credits", "pilotdyn: the arm-collective mechanism (docs/mechanism.md, docs/opensim.md)")
-    _sub(model, "length_units", "meters")
-    _sub(model, "force_units", "N")
-    _sub(model, "gravity", _v(gravity))
-    _sub(model, "Ground", name="ground")
-    bodies = _sub(_sub(model, "BodySet", name="bodyset"), "objects")
+    if tuple(COORDINATES) != tuple(mechanism.model.names[1:]):  # construction invariant
+        raise RuntimeError("unexpected mechanism coordinates")
+
+
+def _arm_bodies(bodies, mechanism) -> None:
+    """The ``seat`` (a nominal 1 kg: its motion is prescribed) and the five moving bodies,
+    each with the mass properties of the mechanism's body (body frame = joint frame)."""
     seat = _sub(bodies, "Body", name="seat")
     _sub(seat, "mass", "1")
     _sub(seat, "mass_center", "0 0 0")
     _sub(seat, "inertia", "0.01 0.01 0.01 0 0 0")
-    for body, I in inertia.items():
-        b = _sub(bodies, "Body", name=body)
-        _sub(b, "mass", f"{I.mass:.17g}")
-        _sub(b, "mass_center", _v(I.lever))
-        Ic = I.inertia
-        _sub(b, "inertia", _v([Ic[0, 0], Ic[1, 1], Ic[2, 2], Ic[0, 1], Ic[0, 2], Ic[1, 2]]))
-    joints = _sub(_sub(model, "JointSet", name="jointset"), "objects")
+    for body in ("upper_arm", "forearm", "hand", "handle", "collective"):
+        inertia = mechanism.model.inertias[mechanism.body_joints[body]]
+        _body(bodies, body, inertia.mass, inertia.lever, inertia.inertia)
+
+
+def _seat_prescription(seat_time, seat_position) -> list:
+    """The ``(time, displacement)`` samples of ``seat_tx``, ``seat_ty``, ``seat_tz``: the
+    record's, from zero at its first sample, or zero over 1 s when there is none."""
+    if seat_position is None:
+        return [(np.array([0.0, 1.0]), np.zeros(2))] * 3
+    x = np.asarray(seat_position, dtype=float)
+    t = np.asarray(seat_time, dtype=float) - float(seat_time[0])
+    return [(t, x[:, i] - x[0, i]) for i in range(3)]
+
+
+def _arm_joint(joints, kind, jname, parent, child, coords, rotations=None, translations=None, prescribed=None):
+    """One joint of the arm model: ``parent`` and ``child`` are ``(path, placement)`` of its
+    offset frames, ``coords`` ``[(name, 'rotational' | 'translational')]``; a
+    ``CustomJoint`` also has its ``SpatialTransform`` (:func:`_transform_axes`)."""
+    j = _sub(joints, kind, name=jname)
+    _sub(j, "socket_parent_frame", f"{jname}_parent")
+    _sub(j, "socket_child_frame", f"{jname}_child")
+    cs = _sub(j, "coordinates")
+    for i, (cname, ckind) in enumerate(coords):
+        _coordinate(cs, cname, ckind, prescribed=None if prescribed is None else prescribed[i])
+    fr = _sub(j, "frames")
+    _offset_frame(fr, f"{jname}_parent", *parent)
+    _offset_frame(fr, f"{jname}_child", *child)
+    if kind == "CustomJoint":
+        _transform_axes(_sub(j, "SpatialTransform"), rotations, translations)
+
+
+def _arm_joints(joints, mechanism, seat_prescribed) -> None:
+    """The seat's prescribed translations, then shoulder, elbow, wrist, grip and collective
+    at the mechanism's joint placements (each body frame is its joint frame)."""
+    m = mechanism.model
+    jp = {m.names[i]: m.jointPlacements[i] for i in range(1, m.njoints)}
     identity = type(jp["shoulder_x"]).Identity()
-
-    def joint(kind, jname, parent_path, parent_placement, child_path, child_placement, coords,
-              rotations=None, translations=None, prescribed=None):
-        j = _sub(joints, kind, name=jname)
-        _sub(j, "socket_parent_frame", f"{jname}_parent")
-        _sub(j, "socket_child_frame", f"{jname}_child")
-        cs = _sub(j, "coordinates")
-        for i, (cname, ckind) in enumerate(coords):
-            _coordinate(cs, cname, ckind, prescribed=None if prescribed is None else prescribed[i])
-        fr = _sub(j, "frames")
-        _offset_frame(fr, f"{jname}_parent", parent_path, parent_placement)
-        _offset_frame(fr, f"{jname}_child", child_path, child_placement)
-        if kind == "CustomJoint":
-            _transform_axes(_sub(j, "SpatialTransform"), rotations, translations)
-
-    n = None if seat_position is None else np.asarray(seat_position, dtype=float)
-    prescribed = None
-    if n is not None:
-        t = np.asarray(seat_time, dtype=float) - float(seat_time[0])
-        prescribed = [(t, n[:, i] - n[0, i]) for i in range(3)]
-    else:
-        prescribed = [(np.array([0.0, 1.0]), np.zeros(2))] * 3
-    joint("CustomJoint", "seat", "/ground", identity, "/bodyset/seat", identity,
-          [(f"seat_t{a}", "translational") for a in "xyz"],
-          rotations=[(None, "x"), (None, "y"), (None, "z")],
-          translations=[(f"seat_t{a}", a) for a in "xyz"], prescribed=prescribed)
-    joint("CustomJoint", "shoulder", "/bodyset/seat", jp["shoulder_x"], "/bodyset/upper_arm", identity,
-          [(f"shoulder_{a}", "rotational") for a in "xyz"],
-          rotations=[(f"shoulder_{a}", a) for a in "xyz"], translations=[(None, a) for a in "xyz"])
-    joint("PinJoint", "elbow", "/bodyset/upper_arm", jp["elbow_z"], "/bodyset/forearm", identity,
-          [("elbow_z", "rotational")])
-    joint("CustomJoint", "wrist", "/bodyset/forearm", jp["wrist_x"], "/bodyset/hand", identity,
-          [(f"wrist_{a}", "rotational") for a in "xy"],
-          rotations=[("wrist_x", "x"), ("wrist_y", "y"), (None, "z")], translations=[(None, a) for a in "xyz"])
     on_z = type(identity)(_X_ON_Z, np.zeros(3))
-    joint("PinJoint", "grip", "/bodyset/hand", jp["grip"] * on_z, "/bodyset/handle", on_z, [("grip", "rotational")])
-    joint("PinJoint", "collective", "/bodyset/seat", jp["collective"], "/bodyset/collective", identity,
-          [("collective", "rotational")])
-    c = mechanism.constraint
-    cons = _sub(_sub(model, "ConstraintSet", name="constraintset"), "objects")
-    w = _sub(cons, "WeldConstraint", name="grasp")
+    _arm_joint(joints, "CustomJoint", "seat", ("/ground", identity), ("/bodyset/seat", identity),
+               [(f"seat_t{a}", "translational") for a in "xyz"],
+               rotations=[(None, "x"), (None, "y"), (None, "z")],
+               translations=[(f"seat_t{a}", a) for a in "xyz"], prescribed=seat_prescribed)
+    _arm_joint(joints, "CustomJoint", "shoulder", ("/bodyset/seat", jp["shoulder_x"]), ("/bodyset/upper_arm", identity),
+               [(f"shoulder_{a}", "rotational") for a in "xyz"],
+               rotations=[(f"shoulder_{a}", a) for a in "xyz"], translations=[(None, a) for a in "xyz"])
+    _arm_joint(joints, "PinJoint", "elbow", ("/bodyset/upper_arm", jp["elbow_z"]), ("/bodyset/forearm", identity),
+               [("elbow_z", "rotational")])
+    _arm_joint(joints, "CustomJoint", "wrist", ("/bodyset/forearm", jp["wrist_x"]), ("/bodyset/hand", identity),
+               [(f"wrist_{a}", "rotational") for a in "xy"],
+               rotations=[("wrist_x", "x"), ("wrist_y", "y"), (None, "z")], translations=[(None, a) for a in "xyz"])
+    _arm_joint(joints, "PinJoint", "grip", ("/bodyset/hand", jp["grip"] * on_z), ("/bodyset/handle", on_z),
+               [("grip", "rotational")])
+    _arm_joint(joints, "PinJoint", "collective", ("/bodyset/seat", jp["collective"]),
+               ("/bodyset/collective", identity), [("collective", "rotational")])
+
+
+def _grasp(constraints, constraint) -> None:
+    """The grasp: a ``WeldConstraint`` of the grip head on the collective at the mechanism's
+    constraint placements."""
+    w = _sub(constraints, "WeldConstraint", name="grasp")
     _sub(w, "isEnforced", "true")
     _sub(w, "socket_frame1", "grasp_on_handle")
     _sub(w, "socket_frame2", "grasp_on_collective")
     fr = _sub(w, "frames")
-    _offset_frame(fr, "grasp_on_handle", "/bodyset/handle", c.joint1_placement)
-    _offset_frame(fr, "grasp_on_collective", "/bodyset/collective", c.joint2_placement)
-    forces = _sub(_sub(model, "ForceSet", name="forceset"), "objects")
+    _offset_frame(fr, "grasp_on_handle", "/bodyset/handle", constraint.joint1_placement)
+    _offset_frame(fr, "grasp_on_collective", "/bodyset/collective", constraint.joint2_placement)
+
+
+def _law_forces(forces, law) -> None:
+    """One ``SpringGeneralizedForce`` per law coordinate: stiffness k, viscosity r,
+    ``rest_length = -m0 / k``; :class:`ConfigurationError` for a preload without stiffness."""
+    from ..errors import ConfigurationError
+    from ..model.mechanism import LAW_COORDINATES
+
     k, r, m0 = law.stiffness, law.damping, law.preload
     for i, cname in enumerate(LAW_COORDINATES):
         if k[i] == 0.0 and m0[i] != 0.0:
@@ -377,18 +419,18 @@ def arm_osim_tree(mechanism, law, mounts=(), seat_time=None, seat_position=None,
         _sub(s, "stiffness", f"{k[i]:.17g}")
         _sub(s, "rest_length", f"{(-m0[i] / k[i] if k[i] else 0.0):.17g}")
         _sub(s, "viscosity", f"{r[i]:.17g}")
-    comps = _sub(model, "components")
+
+
+def _imu_frames(components, mounts) -> None:
+    """Per mounting, a ``PhysicalOffsetFrame`` ``<name>_imu_frame`` on its body and an ``IMU``
+    ``<name>_imu`` on it."""
     for mount in mounts:
-        frame = _sub(comps, "PhysicalOffsetFrame", name=f"{mount.name}_imu_frame")
+        frame = _sub(components, "PhysicalOffsetFrame", name=f"{mount.name}_imu_frame")
         _sub(frame, "socket_parent", f"/bodyset/{mount.segment}")
         _sub(frame, "translation", _v(mount.offset))
         _sub(frame, "orientation", _orientation(mount.rotation_matrix))
-        imu = _sub(comps, "IMU", name=f"{mount.name}_imu")
+        imu = _sub(components, "IMU", name=f"{mount.name}_imu")
         _sub(imu, "socket_frame", f"/{mount.name}_imu_frame")
-    if tuple(COORDINATES) != tuple(m.names[1:]):  # construction invariant
-        raise RuntimeError("unexpected mechanism coordinates")
-    ET.indent(doc)
-    return ET.ElementTree(doc)
 
 
 def write_arm_osim(path, mechanism, law, mounts=(), seat_time=None, seat_position=None,
@@ -463,30 +505,65 @@ def simulate_arm_osim(path, duration: float, sample_rate: float, accuracy: float
     ConfigurationError
         If OpenSim is missing or the model lacks the seat, the collective or IMUs.
     """
-    from scipy.spatial.transform import Rotation
-
     from ..errors import ConfigurationError
     from ..model.osim_arm import opensim_module
-    from ..model.sensors import ImuChannels, ImuMount, quaternion_wxyz
+    from ..model.sensors import ImuChannels, quaternion_wxyz
     from ..progress import progress_bar
     from ..simulation.experiment import Experiment
 
     osim = opensim_module()
     model = osim.Model(str(path))
     state = model.initSystem()
-    imus = {}
-    for comp in model.getComponentsList():
-        if comp.getConcreteClassName() == "IMU":
-            name = comp.getName()
-            imus[name[:-4] if name.endswith("_imu") else name] = osim.IMU.safeDownCast(comp)
+    imus = _imu_components(osim, model)
     if not imus:
         raise ConfigurationError(f"{path}: the model has no IMU component")
     if not model.getJointSet().contains(collective):
         raise ConfigurationError(f"{path}: no joint named {collective!r}")
     coll = model.getJointSet().get(collective).get_coordinates(0)
     seat_body = model.getGround() if seat == "ground" else model.getBodySet().get(seat)
-    n = int(round(duration * sample_rate)) + 1
-    time = np.arange(n) / sample_rate
+    time = np.arange(int(round(duration * sample_rate)) + 1) / sample_rate
+    bar = progress_bar(duration, progress)
+    try:
+        out, ch = _integrate(osim, model, state, time, accuracy, seat_body, coll, imus, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    channels = {name: ImuChannels(position=c["p"], orientation=quaternion_wxyz(c["R"]),
+                                  specific_force=c["f"], angular_velocity=c["w"]) for name, c in ch.items()}
+    return Experiment(time=time, seat_position=out["seat_p"], seat_acceleration=out["seat_a"],
+                      collective_angle=out["coll"], imus=channels, mounts=_imu_mounts(osim, imus),
+                      source="opensim", gravity=np.asarray(model.getGravity().to_numpy(), dtype=float))
+
+
+def _imu_components(osim, model) -> dict:
+    """The model's ``IMU`` components by channel name (``<name>_imu`` -> ``<name>``)."""
+    imus = {}
+    for comp in model.getComponentsList():
+        if comp.getConcreteClassName() == "IMU":
+            name = comp.getName()
+            imus[name[:-4] if name.endswith("_imu") else name] = osim.IMU.safeDownCast(comp)
+    return imus
+
+
+def _rotation_matrix(X) -> np.ndarray:
+    """The (3, 3) rotation of a SimTK ``Transform``."""
+    return np.array([[X.R().get(a, b) for b in range(3)] for a in range(3)])
+
+
+def _integrate(osim, model, state, time, accuracy, seat_body, coll, imus, bar):
+    """OpenSim's ``Manager`` run from ``state`` over ``time`` (s), the channels at each sample
+    (``bar``: a progress bar to advance, or None).
+
+    Returns
+    -------
+    out : dict
+        ``seat_p``, ``seat_a`` (n, 3): the seat body's displacement (m) and acceleration
+        (m/s^2), ground; ``coll`` (n,): the collective coordinate from its initial value, rad.
+    ch : dict of str to dict
+        Per IMU, ``p`` (n, 3) m and ``R`` (n, 3, 3) of its frame in ground, ``f`` (n, 3)
+        m/s^2 and ``w`` (n, 3) rad/s, its accelerometer and gyroscope signals (sensor axes).
+    """
+    n = time.size
     out = {k: np.empty((n, 3)) for k in ("seat_p", "seat_a")}
     out["coll"] = np.empty(n)
     ch = {name: {"p": np.empty((n, 3)), "R": np.empty((n, 3, 3)), "f": np.empty((n, 3)), "w": np.empty((n, 3))}
@@ -498,41 +575,39 @@ def simulate_arm_osim(path, duration: float, sample_rate: float, accuracy: float
     manager.initialize(state)
     coll0 = coll.getValue(state)
     p0 = np.array(seat_body.getPositionInGround(state).to_numpy())
-    bar = progress_bar(duration, progress)
-    try:
-        for i, t in enumerate(time):
-            if i:
-                state = manager.integrate(float(t))
-            model.realizeAcceleration(state)
-            out["seat_p"][i] = np.asarray(seat_body.getPositionInGround(state).to_numpy()) - p0
-            out["seat_a"][i] = seat_body.getLinearAccelerationInGround(state).to_numpy()
-            out["coll"][i] = coll.getValue(state) - coll0
-            for name, imu in imus.items():
-                frame = imu.getConnectee("frame")
-                X = osim.PhysicalFrame.safeDownCast(frame).getTransformInGround(state)
-                c = ch[name]
-                c["p"][i] = X.p().to_numpy()
-                c["R"][i] = np.array([[X.R().get(a, b) for b in range(3)] for a in range(3)])
-                c["f"][i] = vec3(imu.getOutput("accelerometer_signal")).getValue(state).to_numpy()
-                c["w"][i] = vec3(imu.getOutput("gyroscope_signal")).getValue(state).to_numpy()
-            if bar is not None:
-                bar.n = float(t)
-                bar.refresh()
-    finally:
+    for i, t in enumerate(time):
+        if i:
+            state = manager.integrate(float(t))
+        model.realizeAcceleration(state)
+        out["seat_p"][i] = np.asarray(seat_body.getPositionInGround(state).to_numpy()) - p0
+        out["seat_a"][i] = seat_body.getLinearAccelerationInGround(state).to_numpy()
+        out["coll"][i] = coll.getValue(state) - coll0
+        for name, imu in imus.items():
+            X = osim.PhysicalFrame.safeDownCast(imu.getConnectee("frame")).getTransformInGround(state)
+            c = ch[name]
+            c["p"][i] = X.p().to_numpy()
+            c["R"][i] = _rotation_matrix(X)
+            c["f"][i] = vec3(imu.getOutput("accelerometer_signal")).getValue(state).to_numpy()
+            c["w"][i] = vec3(imu.getOutput("gyroscope_signal")).getValue(state).to_numpy()
         if bar is not None:
-            bar.close()
-    channels = {name: ImuChannels(position=c["p"], orientation=quaternion_wxyz(c["R"]),
-                                  specific_force=c["f"], angular_velocity=c["w"]) for name, c in ch.items()}
+            bar.n = float(t)
+            bar.refresh()
+    return out, ch
+
+
+def _imu_mounts(osim, imus: dict) -> tuple:
+    """The mountings of the IMUs' frames: body, offset and rotation (vector) in its frame."""
+    from scipy.spatial.transform import Rotation
+
+    from ..model.sensors import ImuMount
+
     mounts = []
     for name, imu in imus.items():
         frame = osim.PhysicalFrame.safeDownCast(imu.getConnectee("frame"))
         X = frame.findTransformInBaseFrame()
-        R = np.array([[X.R().get(a, b) for b in range(3)] for a in range(3)])
         mounts.append(ImuMount(name, frame.findBaseFrame().getName(), X.p().to_numpy(),
-                               Rotation.from_matrix(R).as_rotvec()))
-    return Experiment(time=time, seat_position=out["seat_p"], seat_acceleration=out["seat_a"],
-                      collective_angle=out["coll"], imus=channels, mounts=tuple(mounts), source="opensim",
-                      gravity=np.asarray(model.getGravity().to_numpy(), dtype=float))
+                               Rotation.from_matrix(_rotation_matrix(X)).as_rotvec()))
+    return tuple(mounts)
 
 
 def prescribed_seat_motion(seat_time, seat_position):

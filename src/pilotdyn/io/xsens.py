@@ -870,6 +870,23 @@ def write_xsens(path, data, *, update_rate_hz: float | None = None,
     elif not isinstance(data, Mapping):
         raise TypeError(f"{where}: data must be an XsensRecord or a mapping of arrays, "
                         f"got {type(data).__name__}.")
+    ch = _checked_channels(data, decimals, where)
+    if update_rate_hz is not None and not (np.isfinite(update_rate_hz) and update_rate_hz > 0):
+        raise ValueError(f"{where}: update_rate_hz must be positive, got {update_rate_hz}.")
+    if layout not in ("mt2022", "mt4"):
+        raise ValueError(f"{where}: layout must be 'mt2022' or 'mt4', got {layout!r}.")
+    if layout == "mt4":
+        if update_rate_hz is None:
+            raise ValueError(f"{where}: layout 'mt4' needs update_rate_hz (its time is the counter).")
+        return _write_mt4(path, ch["packet_counter"], ch["specific_force"], ch["angular_velocity"],
+                          ch["magnetic_field"], ch["orientation"], float(update_rate_hz), decimals)
+    return _write_mt2022(path, ch, update_rate_hz, device_id, coordinate_system, decimals, where)
+
+
+def _checked_channels(data: Mapping, decimals: int, where: str) -> dict:
+    """The channels of ``data`` as arrays of one length ``n`` (``_RECORD_KEYS``; an absent
+    one is None), the packet counter made (rows from 0) or reduced mod 65536; ValueError
+    naming ``where`` for an unknown channel, a shape, a bad counter or ``decimals``."""
     unknown = set(data) - set(_RECORD_KEYS)
     if unknown:
         raise ValueError(f"{where}: unknown channel(s) {sorted(unknown)}; expected some of "
@@ -884,13 +901,10 @@ def write_xsens(path, data, *, update_rate_hz: float | None = None,
         raise ValueError(f"{where}: no samples to write.")
     if not isinstance(decimals, int) or decimals < 0:
         raise ValueError(f"{where}: decimals must be a non-negative int, got {decimals!r}.")
-
-    time = _as_channel(data, "time", n, None, where)
-    acc = _as_channel(data, "specific_force", n, 3, where)
-    gyr = _as_channel(data, "angular_velocity", n, 3, where)
-    mag = _as_channel(data, "magnetic_field", n, 3, where)
-    quat = _as_channel(data, "orientation", n, 4, where)
-    if acc is None and gyr is None and quat is None:
+    ch = {"time": _as_channel(data, "time", n, None, where)}
+    for name, width in (("specific_force", 3), ("angular_velocity", 3), ("magnetic_field", 3), ("orientation", 4)):
+        ch[name] = _as_channel(data, name, n, width, where)
+    if ch["specific_force"] is None and ch["angular_velocity"] is None and ch["orientation"] is None:
         raise ValueError(f"{where}: specific_force, angular_velocity or orientation is required.")
     counter = data.get("packet_counter")
     if counter is None:
@@ -900,24 +914,24 @@ def write_xsens(path, data, *, update_rate_hz: float | None = None,
         if counter.shape != (n,) or not np.all(counter == np.round(counter)) or np.any(counter < 0):
             raise ValueError(f"{where}: packet_counter must be {n} non-negative integers.")
         counter = counter.astype(np.int64) % PACKET_COUNTER_WRAP
-    if update_rate_hz is not None and not (np.isfinite(update_rate_hz) and update_rate_hz > 0):
-        raise ValueError(f"{where}: update_rate_hz must be positive, got {update_rate_hz}.")
+    ch["packet_counter"] = counter
+    return ch
 
-    if layout not in ("mt2022", "mt4"):
-        raise ValueError(f"{where}: layout must be 'mt2022' or 'mt4', got {layout!r}.")
-    if layout == "mt4":
-        if update_rate_hz is None:
-            raise ValueError(f"{where}: layout 'mt4' needs update_rate_hz (its time is the counter).")
-        return _write_mt4(path, counter, acc, gyr, mag, quat, float(update_rate_hz), decimals)
+
+def _write_mt2022(path: Path, ch: dict, update_rate_hz, device_id, coordinate_system, decimals: int,
+                  where: str) -> Path:
+    """MT Manager 2022 text export of checked channels (see :func:`write_xsens`)."""
+    time = ch["time"]
     names = [_COUNTER]
-    cols = [np.char.mod("%05d", counter)]
+    cols = [np.char.mod("%05d", ch["packet_counter"])]
     if time is not None:
         if not np.all(np.isfinite(time)) or np.any(time < 0):
             raise ValueError(f"{where}: time must be finite and non-negative.")
         ticks = np.round(time * SAMPLE_TIME_FINE_HZ).astype(np.int64) % SAMPLE_TIME_FINE_WRAP
         names.append(_STF)
         cols.append(np.char.mod("%d", ticks))
-    more_names, more_cols = _float_columns(((_ACC, acc), (_GYR, gyr), (_MAG, mag), (_QUAT, quat)), decimals)
+    more_names, more_cols = _float_columns(((_ACC, ch["specific_force"]), (_GYR, ch["angular_velocity"]),
+                                            (_MAG, ch["magnetic_field"]), (_QUAT, ch["orientation"])), decimals)
     names += more_names
     cols += more_cols
 
@@ -931,7 +945,7 @@ def write_xsens(path, data, *, update_rate_hz: float | None = None,
         header.append(f"//  Update Rate: {float(update_rate_hz)!r}Hz")
     if coordinate_system is not None:
         header.append(f"// Coordinate system: {coordinate_system}")
-    table = np.column_stack(cols) if n else np.empty((0, len(cols)), dtype=str)
+    table = np.column_stack(cols)
     body = "\n".join("\t".join(row) for row in table.tolist())
     text = "\n".join(header + ["\t".join(names), body]) + "\n"
 

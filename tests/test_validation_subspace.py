@@ -428,6 +428,16 @@ def test_order_given_and_artefacts_marked(experiment):
     assert len(true) == 2 and all(p.stable_across_orders for p in true)
     others = [p for p in ident.poles if p not in true]
     assert others and all((not p.stable_across_orders) or p.unstable for p in others)
+    # the one mode type: the poles of a model carry no check, the identified ones do, and
+    # their JSON form says so (docs/validation.md) and reads back to the same Mode
+    assert all(isinstance(p, Mode) and p.checked for p in ident.poles)
+    assert not any(p.checked for p in ident.model.poles())
+    assert set(ident.model.poles()[0].to_dict()) == {"frequency_hz", "damping_ratio"}
+    for p in ident.poles:
+        d = p.to_dict()
+        assert d["unstable"] == (p.damping_ratio < 0) and Mode.from_dict(d) == p
+        assert p.flags() == ("" if p.stable_across_orders else "*") + ("!" if p.unstable else "")
+    assert Mode(1.0, -0.1).flags() == "" and Mode(1.0, -0.1, True).flags() == "!"
 
 
 def test_input_matrices_with_an_unstable_mode_on_a_long_record():

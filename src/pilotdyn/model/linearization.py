@@ -28,8 +28,10 @@ class Mode(NamedTuple):
     """A vibration mode: a complex-conjugate pole pair, or one real pole.
 
     The one mode type of pilotdyn: the linearised mechanism's modes
-    (:meth:`LinearModel.modes`) and the poles identified from a response
-    (:mod:`pilotdyn.validation.subspace`) are both ``Mode``.
+    (:meth:`LinearModel.modes`), the poles of a state-space model
+    (:meth:`pilotdyn.validation.subspace.StateSpaceModel.poles`) and the poles identified
+    from a response with their stabilisation check
+    (:func:`pilotdyn.validation.subspace.identify_modes`) are all ``Mode``.
 
     Attributes
     ----------
@@ -38,10 +40,15 @@ class Mode(NamedTuple):
     damping_ratio : float
         ``-Re(s) / |s|``, dimensionless; 1 for a stable real pole, negative when
         unstable, 0 for a pole at the origin.
+    stable_across_orders : bool or None
+        Of a pole identified from a response: whether the models of the next two orders
+        have a pole within the tolerances (stabilisation diagram); None when the mode was
+        not checked (a linearised mode, the poles of one model).
     """
 
     frequency_hz: float
     damping_ratio: float
+    stable_across_orders: bool | None = None
 
     @classmethod
     def of_pole(cls, s: complex) -> "Mode":
@@ -52,6 +59,42 @@ class Mode(NamedTuple):
         if not np.isfinite(mag):          # discrete pole at z = 0: s -> -inf
             return cls(float("inf"), 1.0)
         return cls(float(mag / (2.0 * np.pi)), float(-s.real / mag))
+
+    @property
+    def unstable(self) -> bool:
+        """``Re(s) > 0`` (a negative damping ratio): the pole is in the right half-plane."""
+        return bool(self.damping_ratio < 0.0)
+
+    @property
+    def checked(self) -> bool:
+        """Whether the mode carries the stabilisation check of an identified pole."""
+        return self.stable_across_orders is not None
+
+    def flags(self) -> str:
+        """The marks of an identified pole: ``*`` not stable across orders, ``!`` unstable.
+
+        Returns
+        -------
+        str
+            ``""`` for a mode that was not checked (:attr:`checked`) and for a checked pole
+            that is stable across orders and stable.
+        """
+        if not self.checked:
+            return ""
+        return ("*" if not self.stable_across_orders else "") + ("!" if self.unstable else "")
+
+    def to_dict(self) -> dict:
+        """JSON form: ``frequency_hz``, ``damping_ratio`` and, for a checked pole,
+        ``stable_across_orders`` and ``unstable`` (``docs/validation.md``)."""
+        out = {"frequency_hz": float(self.frequency_hz), "damping_ratio": float(self.damping_ratio)}
+        if self.checked:
+            out.update(stable_across_orders=bool(self.stable_across_orders), unstable=self.unstable)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Mode":
+        """The mode of a :meth:`to_dict` dict (``unstable`` follows from ``damping_ratio``)."""
+        return cls(float(d["frequency_hz"]), float(d["damping_ratio"]), d.get("stable_across_orders"))
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ import html
 from pathlib import Path
 
 from ..io.files import atomic_path
+from ..model.linearization import Mode
 
 __all__ = ["write_report", "write_comparison_report"]
 
@@ -72,11 +73,7 @@ def write_report(path, result: dict, validation: dict, figures: list[tuple[Path,
     n = max([len(poles[k]) for k in cols] + [len(linear[k]) for k in lin_cols] + [0])
 
     def mark(pz):
-        out = ""
-        if pz.get("stable_across_orders") is False:
-            out += "*"
-        if pz.get("unstable"):
-            out += "!"
+        out = Mode.from_dict(pz).flags()
         return f' <span class="flag">{out}</span>' if out else ""
 
     for i in range(n):

@@ -15,6 +15,7 @@ from ..estimation.identification import FLAG_ABBREVIATIONS, identify_power_balan
 from ..estimation.impedance import format_impedance, identify_impedance
 from ..estimation.reconstruction import reconstruct
 from ..io.scenario import load_preset, scenario_gravity
+from ..model.linearization import Mode
 from ..report.text import cell_number, cell_signed, text_table
 from ..simulation.run import run_scenario
 from ..validation.resimulation import validate
@@ -185,8 +186,8 @@ def _pole_cells(pole) -> tuple[str, str]:
     """Frequency and damping cells of one pole dict; ``*`` not stable across orders, ``!`` unstable."""
     if pole is None:
         return "-", "-"
-    mark = ("*" if pole.get("stable_across_orders") is False else "") + ("!" if pole.get("unstable") else "")
-    return f"{pole['frequency_hz']:.3f}", f"{pole['damping_ratio']:.3f}{mark}"
+    mode = Mode.from_dict(pole)
+    return f"{mode.frequency_hz:.3f}", f"{mode.damping_ratio:.3f}{mode.flags()}"
 
 
 def pole_table(columns: list, linear: list) -> list:
@@ -360,9 +361,8 @@ def noise_poles(study) -> dict:
     acc = exact.seat_acceleration[keep]
     ident = modes_of_response(acc[:, list(excited_axes(acc))], exact.collective_angle[keep], exact.sample_rate)
     lin = linearize(mech, scenario.test.law, scenario.test.gravity)
-    out = {"imposed": [p._asdict() for p in ident.poles], "imposed_subspace": ident.to_dict(),
-           "linear_modes": [{"frequency_hz": m.frequency_hz, "damping_ratio": m.damping_ratio}
-                            for m in lin.modes()],
+    out = {"imposed": [p.to_dict() for p in ident.poles], "imposed_subspace": ident.to_dict(),
+           "linear_modes": [m.to_dict() for m in lin.modes()],
            "seed": int(study.seeds[0])}
     out["routes"] = list(study.routes)
     for route in study.routes:

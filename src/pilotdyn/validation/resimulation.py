@@ -30,7 +30,7 @@ import scipy.signal
 from ..checks import check_gravity
 from ..errors import PilotdynError, SimulationError
 from ..model.laws import JointLaw
-from ..model.linearization import LinearModel, linearize
+from ..model.linearization import linearize
 from ..model.mechanism import Mechanism
 from ..simulation.experiment import (
     Experiment,
@@ -71,13 +71,14 @@ class Validation:
     poles : dict
         ``measured``, ``identified`` (N4SID of the re-simulated response) and, with the
         truth, ``imposed`` (N4SID of a re-simulation with the imposed law); lists of
-        :class:`~pilotdyn.validation.subspace.ModalEstimate` ``(frequency_hz,
-        damping_ratio, stable_across_orders, unstable)``.
+        :class:`~pilotdyn.model.linearization.Mode` with their ``stable_across_orders``
+        check.
     subspace : dict
         Per entry of ``poles``: the model order, how it was chosen, the normalised
         singular values, the decimation and rate (``ModalIdentification.to_dict``).
     linear_modes : dict
-        Modes of the linearised mechanism: ``identified`` and (with the truth) ``imposed``.
+        Modes of the linearised mechanism (lists of :class:`~pilotdyn.model.linearization.Mode`):
+        ``identified`` and (with the truth) ``imposed``.
     frequency_hz : ndarray of shape (n_f,)
         Hz.
     frf_data : ndarray of shape (n_f, n_axes), complex
@@ -127,26 +128,19 @@ class Validation:
             lines.append(f"fit {self.fit_percent:.3f} %")
         for name, poles in self.poles.items():
             sub = self.subspace.get(name, {})
-            text = ", ".join(f"{p[0]:.3f} Hz/{p[1]:.3f}" + ("*" if not p[2] else "") + ("!" if p[3] else "")
-                             for p in poles)
+            text = ", ".join(f"{p.frequency_hz:.3f} Hz/{p.damping_ratio:.3f}{p.flags()}" for p in poles)
             lines.append(f"poles {name} (order {sub.get('order', '?')}, {sub.get('order_source', '')}): {text}")
         for name, modes in self.linear_modes.items():
             lines.append(f"linearised mechanism, {name} law: "
-                         + ", ".join(f"{f:.3f} Hz/{z:.3f}" for f, z in modes))
+                         + ", ".join(f"{m.frequency_hz:.3f} Hz/{m.damping_ratio:.3f}" for m in modes))
         lines.append("(frequency/damping ratio; * = not stable across model orders, ! = unstable: "
                      "properties of the fitted model, not modes of the arm)")
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
         """``validation.json`` (``docs/validation.md``, "Outputs")."""
-        def plist(poles):
-            out = []
-            for p in poles:
-                d = {"frequency_hz": float(p[0]), "damping_ratio": float(p[1])}
-                if len(p) == 4:
-                    d.update(stable_across_orders=bool(p[2]), unstable=bool(p[3]))
-                out.append(d)
-            return out
+        def plist(modes):
+            return [m.to_dict() for m in modes]
 
         out = {"fit_percent": self.fit_percent, "diverged": self.diverged, "reason": self.reason,
                "inputs": [f"seat_acceleration_{a}" for a in self.axes], "inputs_note": self.inputs_note(),
@@ -254,10 +248,6 @@ def poles_of_response(seat_acceleration: np.ndarray, collective: np.ndarray, sam
     return [(p.frequency_hz, p.damping_ratio) for p in ident.poles]
 
 
-def _modes(lin: LinearModel) -> list[tuple[float, float]]:
-    return [(m.frequency_hz, m.damping_ratio) for m in lin.modes()]
-
-
 def _resimulate(mechanism, law, experiment, gravity, progress):
     return simulate(mechanism, law, measured_seat_motion(experiment), experiment.mounts,
                     duration=float(experiment.time[-1] - experiment.time[0]),
@@ -322,7 +312,7 @@ def validate(mechanism: Mechanism, experiment: Experiment, law: JointLaw, gravit
         except PilotdynError:
             pass
     if imposed is not None:
-        linear_modes["imposed"] = _modes(linearize(mechanism, imposed, gravity))
+        linear_modes["imposed"] = linearize(mechanism, imposed, gravity).modes()
     lin = linearize(mechanism, law, gravity, preload="law")
     try:
         growth = np.linalg.eigvals(lin.A).real.max()
@@ -348,7 +338,7 @@ def validate(mechanism: Mechanism, experiment: Experiment, law: JointLaw, gravit
                           coherence=est.coherence, frf_model=None, state_space=None)
     yh = resim.collective_angle
     n4sid("identified", yh)
-    linear_modes["identified"] = _modes(lin)
+    linear_modes["identified"] = lin.modes()
     A, _, C, _ = lin.feedthrough()
     B = lin.B[:, list(axes)]
     names = [AXES[j] for j in axes]

@@ -48,7 +48,6 @@ __all__ = [
     "StateSpaceModel",
     "FrequencyResponseEstimate",
     "identify_state_space",
-    "ModalEstimate",
     "ModalIdentification",
     "identify_modes",
     "decimation_factor",
@@ -63,11 +62,6 @@ __all__ = [
 
 #: Relative size of the imaginary part of a matrix logarithm below which it is dropped.
 _LOGM_IMAG_TOL = 1e-8
-
-
-# the poles of an identified model are modes of the one mode type (model.linearization.Mode);
-# ``Pole`` is the same class under its former name, kept for code written against it
-Pole = Mode
 
 
 class ContinuousStateSpace(NamedTuple):
@@ -156,9 +150,6 @@ def _check_matrix(M, name: str, shape: tuple[int | None, int | None]) -> np.ndar
 
 # ---------------------------------------------------------------------------- poles
 
-_pole_from_s = Mode.of_pole
-
-
 def _sorted(poles: list[Mode]) -> list[Mode]:
     return sorted(poles, key=lambda p: (p.frequency_hz, p.damping_ratio))
 
@@ -197,7 +188,7 @@ def modal_parameters(A_continuous) -> list[Mode]:
     if A.shape[0] != A.shape[1] or A.shape[0] == 0:
         raise PilotdynError(f"A_continuous must be a non-empty square matrix, got shape {A.shape}.")
     s = _one_per_pair(np.linalg.eigvals(A))
-    return _sorted([_pole_from_s(complex(x)) for x in s])
+    return _sorted([Mode.of_pole(complex(x)) for x in s])
 
 
 # -------------------------------------------------------------------------- the model
@@ -293,7 +284,7 @@ class StateSpaceModel:
         z = _one_per_pair(self.discrete_poles)
         with np.errstate(divide="ignore"):
             s = np.log(z) / self.dt
-        return _sorted([_pole_from_s(complex(x)) for x in s])
+        return _sorted([Mode.of_pole(complex(x)) for x in s])
 
     # responses ---------------------------------------------------------------------
     def frequency_response(self, f_hz) -> np.ndarray:
@@ -617,28 +608,6 @@ def identify_state_space(u, y, sample_rate_hz, order=4, block_rows=None, *,
 
 # ------------------------------------------------- order selection, decimation, modes
 
-class ModalEstimate(NamedTuple):
-    """A pole of an identified model, with the checks that tell a mode from an artefact.
-
-    Attributes
-    ----------
-    frequency_hz : float
-        ``|s| / (2 π)``, Hz.
-    damping_ratio : float
-        ``-Re(s) / |s|``; 1 for a stable real pole, negative when unstable.
-    stable_across_orders : bool
-        A pole within the tolerances (frequency and damping) is found in the models of
-        the next two orders as well (stabilisation diagram).
-    unstable : bool
-        ``Re(s) > 0``: the pole is in the right half-plane.
-    """
-
-    frequency_hz: float
-    damping_ratio: float
-    stable_across_orders: bool
-    unstable: bool
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class ModalIdentification:
     """Modes of a record: N4SID model of an order chosen from the data, and its checks.
@@ -661,10 +630,11 @@ class ModalIdentification:
     block_rows : int
         Hankel block rows ``i`` used (horizon ``i / sample_rate_hz`` s).
     diagram : dict
-        Stabilisation diagram: ``{order: tuple of Pole}`` for each order from 1 to
+        Stabilisation diagram: ``{order: tuple of Mode}`` for each order from 1 to
         ``max_order + 2`` (poles of ``A`` only).
-    poles : tuple of ModalEstimate
-        The poles of ``model``, sorted by frequency, with their flags.
+    poles : tuple of Mode
+        The poles of ``model``, sorted by frequency, each with its
+        ``stable_across_orders`` check (and :attr:`~pilotdyn.model.linearization.Mode.unstable`).
     """
 
     model: StateSpaceModel
@@ -684,7 +654,7 @@ class ModalIdentification:
                 "singular_values": [float(x) for x in self.singular_values[:12]],
                 "decimation": self.decimation, "sample_rate_hz": self.sample_rate_hz,
                 "block_rows": self.block_rows, "inputs": self.model.n_inputs,
-                "poles": [p._asdict() for p in self.poles]}
+                "poles": [p.to_dict() for p in self.poles]}
 
 
 def decimation_factor(sample_rate_hz, f_max_hz, oversampling=4.0) -> int:
@@ -778,7 +748,7 @@ def select_order(singular_values, max_order: int) -> int:
     return int(np.argmax(gaps)) + 1
 
 
-def _matches(pole: Pole, others, tol_frequency: float, tol_damping: float) -> bool:
+def _matches(pole: Mode, others, tol_frequency: float, tol_damping: float) -> bool:
     return any(abs(o.frequency_hz - pole.frequency_hz) <= tol_frequency * max(pole.frequency_hz, 1e-12)
                and abs(o.damping_ratio - pole.damping_ratio) <= tol_damping for o in others)
 
@@ -901,10 +871,8 @@ def identify_modes(u, y, sample_rate_hz, *, f_max_hz=None, order=None, max_order
         raise PilotdynError("u and y gave a non-finite N4SID model (is the input exciting?).")
     model = StateSpaceModel(A, B, C, D, 1.0 / fs_d)
     higher = [diagram[n] for n in (order + 1, order + 2) if n in diagram]
-    poles = tuple(ModalEstimate(pl.frequency_hz, pl.damping_ratio,
-                                bool(len(higher) == 2 and all(_matches(pl, h, tol_frequency, tol_damping)
-                                                              for h in higher)),
-                                bool(pl.damping_ratio < 0.0))
+    poles = tuple(pl._replace(stable_across_orders=bool(len(higher) == 2 and all(
+                      _matches(pl, h, tol_frequency, tol_damping) for h in higher)))
                   for pl in model.poles())
     return ModalIdentification(model, order, order_source, sv_norm, q, fs_d, block_rows, diagram, poles)
 
@@ -1057,7 +1025,7 @@ def state_space_to_dict(model: StateSpaceModel) -> dict:
         "C": model.C.tolist(), "D": model.D.tolist(),
         "dt": model.dt,
         "sample_rate_hz": model.sample_rate_hz,
-        "poles": [p._asdict() for p in model.poles()],
+        "poles": [p.to_dict() for p in model.poles()],
         "continuous": continuous,
     }
 

@@ -11,11 +11,19 @@ from __future__ import annotations
 import contextlib
 import json
 import sys
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from .. import __version__
 from ..errors import PilotdynError
+
+if TYPE_CHECKING:  # the commands import the library lazily (a fast --help)
+    from ..estimation.reconstruction import Motion
+    from ..estimation.route import Route
+    from ..io.arm_model import ArmModel
+    from ..model.mechanism import Mechanism
+    from ..simulation.experiment import Experiment
 
 __all__ = ["cmd_import", "cmd_export_measured", "cmd_model", "cmd_simulate", "cmd_modes", "cmd_noise_study", "cmd_reconstruct", "cmd_identify", "cmd_compare_laws", "cmd_paper", "cmd_validate", "cmd_export_osim"]
 
@@ -262,22 +270,27 @@ def _inputs(args) -> list:
     return [args.experiment, args.model, args.model_map] + ([_motion_file(args)] if _motion_file(args) else [])
 
 
-def _route(args, exp, law=None):
+def _route(args, exp, law=None, method=None):
     """The route of the plain command (:func:`pilotdyn.estimation.route.choose_route`), the
-    options given overriding its choices."""
+    options given overriding its choices (``method``: the estimator asked for, if any)."""
     from ..estimation.route import choose_route
 
     band = _excitation_band(exp)
     # a MOTION.h5 replaces the route's motion only: the rest of the route is the plain command's
     motion = None if _motion_file(args) else args.motion
-    return choose_route(exp, law, excitation_band=band, motion=motion,
-                        method=getattr(args, "method", None), noise_weights=args.noise_weights,
-                        rate_crossover_hz=args.rate_integration)
+    return choose_route(exp, law, excitation_band=band, motion=motion, method=method,
+                        noise_weights=args.noise_weights, rate_crossover_hz=args.rate_integration)
 
 
-def _motion(args, exp, mech, gravity, route, path=None):
+def _weight_overrides(args) -> dict:
+    """The ``K_c`` groups given by ``--w-position``, ``--w-orientation``, ``--w-collective``."""
+    return {k: v for k, v in (("position", args.w_position), ("orientation", args.w_orientation),
+                              ("collective", args.w_collective)) if v is not None}
+
+
+def _motion(args, exp, mech, gravity, route, path):
     """The route's motion, or the MOTION.h5 given to ``--motion`` (checked against the
-    experiment file ``path``, default ``args.experiment``)."""
+    experiment file ``path``)."""
     from ..estimation.route import route_motion
 
     motion_file = _motion_file(args)
@@ -288,13 +301,52 @@ def _motion(args, exp, mech, gravity, route, path=None):
         if given:
             raise PilotdynError(f"{given[0]} sets how a motion is reconstructed; --motion {motion_file} "
                                 f"is already reconstructed (give the options to pilotdyn reconstruct)")
-        return read_motion(motion_file, exp, path if path is not None else args.experiment)
-    overrides = {k: v for k, v in (("position", args.w_position), ("orientation", args.w_orientation),
-                                   ("collective", args.w_collective)) if v is not None}
-    motion = route_motion(mech, exp, route, gravity, overrides)
+        return read_motion(motion_file, exp, path)
+    motion = route_motion(mech, exp, route, gravity, _weight_overrides(args))
     if route.motion == "kinematic":
         _warn_inconsistent(motion)
     return motion
+
+
+class _Record(NamedTuple):
+    """One experiment file made ready for an estimate: read, its arm model built, its route
+    chosen and its joint motion reconstructed (:func:`_reconstructed`)."""
+
+    path: str
+    experiment: Experiment
+    arm: ArmModel
+    mechanism: Mechanism
+    gravity: np.ndarray             # (3,), m/s^2, world: as the file declares it
+    route: Route
+    motion: Motion
+
+
+def _reconstructed(args, path, law=None, method=None, label: str | None = ""):
+    """The steps every estimating command starts with, on the experiment file ``path``.
+
+    Read the record and its arm model (:func:`_load_experiment_and_mechanism`), choose the
+    route for the law ``law`` and the estimator ``method`` (:func:`_route`), print it after
+    ``label`` (None: not printed) and reconstruct the joint motion, or read the MOTION.h5
+    given to ``--motion`` (:func:`_motion`).
+
+    Returns
+    -------
+    _Record
+    """
+    exp, arm, mech, gravity = _load_experiment_and_mechanism(path, args.model, args.model_map)
+    route = _route(args, exp, law, method)
+    if label is not None:
+        print(label + route.text(), flush=True)
+    return _Record(path, exp, arm, mech, gravity, route, _motion(args, exp, mech, gravity, route, path))
+
+
+def _print_parameters(parameters: list) -> None:
+    """The parameters of a RESULT.json: value ± standard error, error against the imposed law, flags."""
+    for p in parameters:
+        err = p.get("error_percent")
+        se = "undetermined" if p["stderr"] is None else f"{p['stderr']:.2g}"
+        print(f"  {p['joint']:<9}{p['name']:<6}{p['coordinate']:<4}{p['value']:>12.5g} ± {se:<10}"
+              + (f" ({err:+.3f} %)" if err is not None else "") + (" " + ",".join(p["flags"]) if p["flags"] else ""))
 
 
 def cmd_reconstruct(args) -> int:
@@ -314,13 +366,12 @@ def cmd_reconstruct(args) -> int:
     from ..io.hdf5 import write_motion
 
     check_outputs({"-o": args.output}, inputs=_inputs(args))
-    exp, arm, mech, gravity = _load_experiment_and_mechanism(args.experiment, args.model, args.model_map)
-    route = _route(args, exp)
-    print(route.text(), flush=True)
-    motion = _motion(args, exp, mech, gravity, route)
+    rec = _reconstructed(args, args.experiment)
+    motion = rec.motion
     write_motion(args.output, motion, args.experiment,
-                 attrs={"route": json.dumps(route.to_dict()), "model_coordinates": list(mech.coordinate_names),
-                        "model": json.dumps(arm.record)})
+                 attrs={"route": json.dumps(rec.route.to_dict()),
+                        "model_coordinates": list(rec.mechanism.coordinate_names),
+                        "model": json.dumps(rec.arm.record)})
     print(f"{args.output}: motion ({motion.source}) of {motion.time.size} samples; fit RMS "
           + ", ".join(f"{k} {v:.1e}" for k, v in motion.fit_rms.items()))
     return 0
@@ -344,25 +395,21 @@ def _identify_records(args) -> int:
         raise PilotdynError("--motion MOTION.h5 names one record's motion; with several records leave it out")
     paths = list(args.experiment)
     check_outputs({"-o": args.output}, inputs=paths + [args.model, args.model_map])
-    mechs, motions, imposed, seats, gravity = [], [], [], [], None
+    inertia = _inertia_prior(args)                          # the options checked before any work
+    recs = []
     for path in paths:
-        args.experiment = path
-        exp, _, mech, g = _load_experiment_and_mechanism(path, args.model, args.model_map)
-        if gravity is not None and not np.allclose(g, gravity):
+        # the route chooses each record's motion; the estimator is the stack's (method None)
+        recs.append(_reconstructed(args, path, args.law, label=f"{path}: "))
+        if not np.allclose(recs[-1].gravity, recs[0].gravity):
             raise PilotdynError(f"{path}: gravity differs from the first record's")
-        gravity = g
-        mechs.append(mech)
-        method, args.method = args.method, None          # the route chooses the motion; the estimator is ours
-        route = _route(args, exp, args.law)
-        args.method = method
-        print(f"{path}: " + route.text(), flush=True)
-        motions.append(_motion(args, exp, mech, g, route))
-        seats.append(exp.seat_position if motions[-1].time.size == exp.time.size else None)
-        imposed.append(exp.truth.law if exp.truth is not None else None)
-    args.experiment = paths
-    res = identify_records(mechs, motions, args.law, gravity, inertia=_inertia_prior(args),
+    gravity = recs[0].gravity
+    mechs = [rec.mechanism for rec in recs]
+    seats = [rec.experiment.seat_position if rec.motion.time.size == rec.experiment.time.size else None
+             for rec in recs]
+    res = identify_records(mechs, [rec.motion for rec in recs], args.law, gravity, inertia=inertia,
                            seat_positions=seats if all(p is not None for p in seats) else None,
                            cocontraction=args.cocontraction)
+    imposed = [rec.experiment.truth.law if rec.experiment.truth is not None else None for rec in recs]
     truth = imposed if all(law is not None for law in imposed) else None
     out = res.to_dict(paths, truth, mechs, gravity)
     out["provenance"] = {"experiments": [_provenance(args, p)["experiment"] for p in paths],
@@ -371,11 +418,7 @@ def _identify_records(args) -> int:
     print(f"{args.output}: law {args.law} from {len(paths)} records (method {res.method}, k and r shared, "
           f"each record's preload its own), condition number {res.identifiability.condition_number:.3g}, "
           f"reduced chi-square {res.reduced_chi2:.3g}")
-    for p in out["parameters"]:
-        err = p.get("error_percent")
-        se = "undetermined" if p["stderr"] is None else f"{p['stderr']:.2g}"
-        print(f"  {p['joint']:<9}{p['name']:<3}{p['coordinate']:<4}{p['value']:>12.5g} ± {se:<12}"
-              + (f" ({err:+.3f} %)" if err is not None else "") + (" " + ",".join(p["flags"]) if p["flags"] else ""))
+    _print_parameters(out["parameters"])
     if res.cocontraction is not None:
         for label, v, e in zip(out["cocontraction"]["labels"], *res.cocontraction):
             print(f"  {label:<26}{v:>10.4g} ± " + (f"{e:.2g} N m" if np.isfinite(e) else "undetermined"))
@@ -484,28 +527,91 @@ def cmd_identify(args) -> int:
     if args.method is not None and args.method not in METHODS:
         raise PilotdynError(f"--method {args.method!r} is not one of {', '.join(METHODS)}")
     check_outputs({"-o": args.output}, inputs=_inputs(args))
-    comparison = None
-    law = args.law
-    if law == "auto":
-        comparison = _comparison(args, [args.experiment])
-        if comparison.winner is None:
-            raise PilotdynError(f"--law auto: {comparison.summary} (pilotdyn compare-laws writes the details)")
-        law = comparison.winner
-    elif args.laws:
-        raise PilotdynError("--laws lists the candidates of --law auto")
-    exp, arm, mech, gravity = _load_experiment_and_mechanism(args.experiment, args.model, args.model_map)
-    route = _route(args, exp, law)
-    print(route.text(), flush=True)
-    motion = _motion(args, exp, mech, gravity, route)
-    from ..estimation.impedance import format_impedance, identify_impedance
+    inertia = _inertia_prior(args)                          # the options checked before any work
+    law, comparison = _chosen_law(args)
+    rec = _reconstructed(args, args.experiment, law, args.method)
+    result = METHODS[rec.route.method](rec.mechanism, rec.motion, law, rec.gravity, inertia=inertia)
+    result, uncertainty = _with_uncertainties(args, rec, law, result, inertia)
+    out = _result_json(args, rec, result, uncertainty, comparison)
+    write_json(args.output, out)
+    _print_result(args.output, out, result, comparison)
+    return 0
 
-    inertia = _inertia_prior(args)
-    result = METHODS[route.method](mech, motion, law, gravity, inertia=inertia)
-    # an imported record's alignment estimates (mounting, clock offset, gyroscope bias) and its
-    # sensor noise are in the motion: first-order propagation by re-running motion and fit
-    # (estimation/uncertainty.py, docs/measured.md); not with a MOTION.h5 (no route to re-run)
-    overrides = {k: v for k, v in (("position", args.w_position), ("orientation", args.w_orientation),
-                                   ("collective", args.w_collective)) if v is not None}
+
+def _result_json(args, rec: _Record, result, uncertainty: dict, comparison) -> dict:
+    """RESULT.json (docs/identification.md): the law with its errors against the imposed one, the
+    uncertainty sections, the arm's impedance, the route, provenance, model and gravity."""
+    from ..estimation.impedance import identify_impedance
+
+    mech, gravity = rec.mechanism, rec.gravity
+    imposed = rec.experiment.truth.law if rec.experiment.truth is not None else None
+    out = {**result.to_dict(imposed), **uncertainty}
+    # the arm's 2x2 impedance on its independent coordinates, estimated directly (issue 15)
+    out["impedance"] = identify_impedance(mech, rec.motion).to_dict(mech, imposed, gravity, law=result.law)
+    out["route"] = rec.route.to_dict()
+    out["provenance"] = _provenance(args, args.experiment)
+    _name_model_coordinates(out, mech)
+    out["model"] = rec.arm.record
+    out["gravity"] = [float(g) for g in gravity]
+    if comparison is not None:
+        out["law_comparison"] = comparison.to_dict()
+    return out
+
+
+def _print_result(path, out: dict, result, comparison) -> None:
+    """The screen summary of ``identify``: law, parameters, dissipated power, identifiability,
+    impedance."""
+    from ..estimation.impedance import format_impedance
+
+    if comparison is not None:
+        print(f"--law auto: {comparison.summary}")
+    print(f"{path}: law {out['law']}, condition number {out['condition_number']:.2e}")
+    _print_parameters(out["parameters"])
+    dp = out.get("damping_power")
+    if dp is not None:
+        err = dp.get("error_percent")
+        print(f"  power dissipated by the dampings along the record: {dp['value']:.5g} ± {dp['stderr']:.2g} W"
+              + (f" ({err:+.3f} %)" if err is not None else ""))
+    if result.identifiability is not None:
+        print(result.identifiability.summary())
+    if result.inertia is not None:
+        print(result.inertia.combinations.summary())
+    print(format_impedance(out["impedance"]))
+
+
+def _chosen_law(args):
+    """``(law, comparison)``: ``--law``, or with ``--law auto`` the winner of the law comparison
+    on the experiment (:func:`_comparison`) and that comparison; ``comparison`` None otherwise."""
+    if args.law != "auto":
+        if args.laws:
+            raise PilotdynError("--laws lists the candidates of --law auto")
+        return args.law, None
+    comparison = _comparison(args, [args.experiment])
+    if comparison.winner is None:
+        raise PilotdynError(f"--law auto: {comparison.summary} (pilotdyn compare-laws writes the details)")
+    return comparison.winner, comparison
+
+
+def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
+    """The parts of the standard errors beyond the fit's, and their RESULT.json sections.
+
+    An imported record's alignment estimates (mounting, clock offset, gyroscope bias) and its
+    sensor noise are in the motion: first-order propagation by re-running motion and fit
+    (estimation/uncertainty.py, docs/measured.md; not with a MOTION.h5, which has no route to
+    re-run); then the body model's part (:func:`_body_uncertainty`), unless the inertia was
+    estimated with the law (``inertia``, the prior of :func:`_inertia_prior`: its posterior
+    already holds it).
+
+    Returns
+    -------
+    result : IdentificationResult
+        With the parts propagated.
+    sections : dict
+        ``body_uncertainty`` and, when propagated, ``alignment_uncertainty`` and
+        ``noise_uncertainty``.
+    """
+    exp, mech, gravity, route = rec.experiment, rec.mechanism, rec.gravity, rec.route
+    overrides = _weight_overrides(args)
     propagation = noise_spread = None
     rest = (exp.alignment or {}).get("noise_at_rest")
     draws = args.noise_draws if args.noise_draws is not None else (NOISE_DRAWS if rest else 0)
@@ -526,55 +632,27 @@ def cmd_identify(args) -> int:
 
         noise_spread = propagate_noise(mech, exp, route, law, gravity, draws, overrides)
         result = result.with_propagated("noise", noise_spread.stderr, DOMINATED)
-    body = None
-    if inertia is None:
-        result, body = _body_uncertainty(result, mech, motion, law, gravity, route.method, args.body_uncertainty)
-    imposed = exp.truth.law if exp.truth is not None else None
-    out = result.to_dict(imposed)
     if inertia is not None:
-        out["body_uncertainty"] = {"fraction": float(inertia[0]), "collective": float(inertia[-1]), "propagation": "the prior of --inertia estimate: the law's "
-                                   "stderr is its marginal posterior one (stderr_model its share)"}
+        sections = {"body_uncertainty": {
+            "fraction": float(inertia[0]), "collective": float(inertia[-1]),
+            "propagation": "the prior of --inertia estimate: the law's stderr is its marginal posterior one "
+                           "(stderr_model its share)"}}
     else:
-        out["body_uncertainty"] = (body.to_dict([prm.label for prm in result.law.parameters]) if body is not None
-                                   else {"fraction": None})
+        result, body = _body_uncertainty(result, mech, rec.motion, law, gravity, route.method,
+                                         args.body_uncertainty)
+        sections = {"body_uncertainty": (body.to_dict([prm.label for prm in result.law.parameters])
+                                         if body is not None else {"fraction": None})}
     if propagation is not None:
-        out["alignment_uncertainty"] = {
+        sections["alignment_uncertainty"] = {
             "method": "first-order, central differences at +-1 sigma of each input; "
                       "stderr = sqrt(stderr_fit^2 + stderr_alignment^2 + stderr_noise^2)",
             "inputs": [{"name": i.name, "sigma": i.sigma, "unit": i.unit} for i in propagation.inputs],
             "stderr_by_input_group": {g: v.tolist() for g, v in propagation.by_group().items()}}
     if noise_spread is not None:
-        out["noise_uncertainty"] = {
+        sections["noise_uncertainty"] = {
             "method": f"spread of the estimates over {draws} records with one more draw of the sensors' "
                       f"white noise at rest (gyroscopes, collective)", "draws": draws}
-    # the arm's 2x2 impedance on its independent coordinates, estimated directly (issue 15)
-    out["impedance"] = identify_impedance(mech, motion).to_dict(mech, imposed, gravity, law=result.law)
-    out["route"] = route.to_dict()
-    out["provenance"] = _provenance(args, args.experiment)
-    _name_model_coordinates(out, mech)
-    out["model"] = arm.record
-    out["gravity"] = [float(g) for g in gravity]
-    if comparison is not None:
-        out["law_comparison"] = comparison.to_dict()
-    write_json(args.output, out)
-    if comparison is not None:
-        print(f"--law auto: {comparison.summary}")
-    print(f"{args.output}: law {law}, condition number {out['condition_number']:.2e}")
-    for p in out["parameters"]:
-        err = p.get("error_percent")
-        print(f"  {p['joint']:<9}{p['name']:<6}{p['coordinate']:<4}{p['value']:>12.5g} ± {p['stderr']:<10.2g}"
-              + (f" ({err:+.3f} %)" if err is not None else "") + (" " + ",".join(p["flags"]) if p["flags"] else ""))
-    dp = out.get("damping_power")
-    if dp is not None:
-        err = dp.get("error_percent")
-        print(f"  power dissipated by the dampings along the record: {dp['value']:.5g} ± {dp['stderr']:.2g} W"
-              + (f" ({err:+.3f} %)" if err is not None else ""))
-    if result.identifiability is not None:
-        print(result.identifiability.summary())
-    if result.inertia is not None:
-        print(result.inertia.combinations.summary())
-    print(format_impedance(out["impedance"]))
-    return 0
+    return result, sections
 
 
 def _body_uncertainty(result, mech, motion, law, gravity, method, fraction):
@@ -623,11 +701,11 @@ def _comparison(args, paths):
 
     records, imposed = [], None
     for path in paths:
-        exp, _, mech, gravity = _load_experiment_and_mechanism(path, args.model, args.model_map)
-        route = _route(args, exp)  # the plain command's motion (the laws compared need no preload choice)
-        records.append(make_record(str(path), mech, exp, _motion(args, exp, mech, gravity, route, path), gravity))
-        if len(paths) == 1 and exp.truth is not None:
-            imposed = exp.truth.law
+        # the plain command's motion (the laws compared need no preload choice)
+        rec = _reconstructed(args, path, label=None)
+        records.append(make_record(str(path), rec.mechanism, rec.experiment, rec.motion, rec.gravity))
+        if len(paths) == 1 and rec.experiment.truth is not None:
+            imposed = rec.experiment.truth.law
     kinds = [k.strip() for k in args.laws.split(",") if k.strip()] if args.laws else None
     return compare_laws(records, kinds, folds=args.folds, resimulate=not args.no_resimulate,
                         imposed=imposed)

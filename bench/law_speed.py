@@ -20,7 +20,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from simulate import machine  # noqa: E402
+from performance_doc import machine  # noqa: E402
 
 from pilotdyn.io.scenario import load_preset  # noqa: E402
 from pilotdyn.simulation.experiment import simulate, stable_substeps  # noqa: E402

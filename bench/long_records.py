@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
-from simulate import DOC, machine, replace_section, write_atomic  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
 
 SECTION = "## Long records: memory and time per command (bench/long_records.py)"
 
@@ -103,9 +103,7 @@ def markdown(rows: list, info: dict, preset: str) -> str:
         lines += ["", f"Growth of the peak from {a['duration']:g} s to {b['duration']:g} s, per second of "
                   "record: " + ", ".join(f"{n} {(b[n]['peak_mb'] - a[n]['peak_mb']) / span:.2f} MB/s" for n in names)
                   + f"; the experiment file grows by {(b['file_mb'] - a['file_mb']) / span:.2f} MB/s."]
-    lines += ["", "Machine:", ""]
-    lines += [f"- {k}: {v}" for k, v in info.items()]
-    lines += ["", "Reproduce with `python bench/long_records.py` (add `--write` to update this section).", ""]
+    lines += machine_lines(info, "bench/long_records.py")
     return "\n".join(lines)
 
 
@@ -125,8 +123,7 @@ def main(argv=None) -> int:
     block = markdown(rows, info, args.preset)
     print(block)
     if args.write:
-        text = args.doc.read_text(encoding="utf-8") if args.doc.exists() else ""
-        write_atomic(args.doc, replace_section(text, block, SECTION))
+        write_section(block, SECTION, args.doc)
     return 0
 
 

@@ -20,7 +20,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from simulate import machine, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
 
 from pilotdyn.io.scenario import load_preset  # noqa: E402
 from pilotdyn.simulation.run import run_scenario  # noqa: E402
@@ -32,7 +32,6 @@ from pilotdyn.studies.noise_study import (
 )
 
 SECTION = "## Noisy study (bench/noise.py)"
-DOC = HERE.parent / "docs" / "performance.md"
 
 
 def one_identification(runs: int) -> tuple[float, list]:
@@ -73,15 +72,13 @@ def main(argv=None) -> int:
     lines += [f"| {n} | {t:.1f} | {r.largest_error('ID'):.3g} | {r.largest_error('ID+KIN'):.3g} | "
               + (f"{r.largest_error('ID+KIN+RI'):.3g} |" if "ID+KIN+RI" in r.routes else "– |")
               for n, t, r in cases]
-    lines += ["", "Machine:", ""] + [f"- {k}: {v}" for k, v in info.items()]
-    lines += ["", "Reproduce with `python bench/noise.py` (add `--write` to update this section); the "
-              "full tables are in `docs/noise-study.md`.", ""]
+    lines += machine_lines(info, "bench/noise.py", "; the full tables are in `docs/noise-study.md`")
     text = "\n".join(lines)
     print(text)
     for _, _, r in cases:
         print("```\n" + format_noise_table(r) + "\n```\n")
     if args.write:
-        write_section(DOC, text, SECTION)
+        write_section(text, SECTION)
     return 0
 
 

@@ -37,7 +37,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from simulate import machine, replace_section, write_atomic  # noqa: E402
+from performance_doc import machine, machine_lines, write_section  # noqa: E402
 
 from pilotdyn.cli import main  # noqa: E402
 from pilotdyn.io.hdf5 import write_experiment  # noqa: E402
@@ -48,7 +48,6 @@ from pilotdyn.simulation.excitation import seat_motion  # noqa: E402
 from pilotdyn.simulation.experiment import simulate  # noqa: E402
 
 SECTION = "## OpenSim round trip (bench/osim_round_trip.py)"
-DOC = HERE.parent / "docs" / "performance.md"
 G = np.array([0.0, 0.0, -9.81])
 
 
@@ -109,9 +108,8 @@ def markdown(rows) -> str:
 
     threads = ", ".join(f"{k}={os.environ.get(k, 'unset')}" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"))
     info = {**machine(), "opensim": opensim.__version__, "threads": threads}
-    lines += ["", "Machine:", ""] + [f"- {k}: {v}" for k, v in info.items()] + ["",
-              "Reproduce with `python bench/osim_round_trip.py` (add `--write` to update this section)."]
-    return "\n".join(lines) + "\n"
+    lines += machine_lines(info, "bench/osim_round_trip.py")
+    return "\n".join(lines)
 
 
 def main_bench(argv=None) -> int:
@@ -125,7 +123,7 @@ def main_bench(argv=None) -> int:
     text = markdown(rows)
     print(text)
     if args.write:
-        write_atomic(DOC, replace_section(DOC.read_text(encoding="utf-8"), text, SECTION))
+        write_section(text, SECTION)
     return 0
 
 

@@ -24,7 +24,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from simulate import machine, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
 
 from pilotdyn.estimation.identification import identify_power_balance  # noqa: E402
 from pilotdyn.estimation.reconstruction import reconstruct  # noqa: E402
@@ -33,7 +33,6 @@ from pilotdyn.simulation.run import run_scenario  # noqa: E402
 from pilotdyn.studies.paper import CASES  # noqa: E402
 
 SECTION = "## Main job and its stages (bench/paper.py)"
-DOC = HERE.parent / "docs" / "performance.md"
 
 
 def _median_time(fn, runs):
@@ -81,10 +80,8 @@ def markdown(rows, total, total_runs, info) -> str:
     lines += [f"| {p} | {law} | {a:.2f} | {b:.2f} | {c:.3f} |" for p, law, a, b, c in rows]
     lines += ["", f"`pilotdyn paper` (all cases), median of {len(total_runs)}: **{total:.1f} s** "
               f"(runs: {', '.join(f'{t:.1f}' for t in total_runs)}; target 60 s). "
-              f"Reconstruction of a 30 s record: at most **{max(r[3] for r in rows):.2f} s** (target 1 s).", "",
-              "Machine:", ""]
-    lines += [f"- {k}: {v}" for k, v in info.items()]
-    lines += ["", "Reproduce with `python bench/paper.py` (add `--write` to update this section).", ""]
+              f"Reconstruction of a 30 s record: at most **{max(r[3] for r in rows):.2f} s** (target 1 s)."]
+    lines += machine_lines(info, "bench/paper.py")
     return "\n".join(lines)
 
 
@@ -98,7 +95,7 @@ def main(argv=None) -> int:
     text = markdown(rows, total, total_runs, machine())
     print(text)
     if args.write:
-        write_section(DOC, text, SECTION)
+        write_section(text, SECTION)
     return 0
 
 

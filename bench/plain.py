@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from simulate import machine, replace_section, write_atomic  # noqa: E402
+from performance_doc import machine, machine_lines, write_section  # noqa: E402
 
 SECTION = "## The plain command on the noisy cases (bench/plain.py)"
 DOC = HERE.parent / "docs" / "identification.md"
@@ -97,13 +97,11 @@ def main(argv=None) -> int:
                      + f" | **{r['largest']:.3g}** {'met' if r['largest'] <= bound else 'MISSED'} | {bound:g} | "
                      f"{r['seconds']:.0f} |")
     info = machine()
-    lines += ["", "Machine: " + "; ".join(f"{k}: {v}" for k, v in info.items()), "",
-              "Reproduce with `python bench/plain.py` (`--write` updates this section).", ""]
+    lines += machine_lines(info, "bench/plain.py")
     text = "\n".join(lines)
     print(text)
     if args.write:
-        old = DOC.read_text(encoding="utf-8")
-        write_atomic(DOC, replace_section(old, text, SECTION))
+        write_section(text, SECTION, DOC)
     return 0
 
 

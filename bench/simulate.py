@@ -20,76 +20,19 @@ This is a script, not a test: it asserts nothing about speed.
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
-import os
-import platform
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-import pinocchio as pin
+# first: it puts this checkout's src/ on the path (benchmark it, whatever pilotdyn is installed)
+from performance_doc import DOC, load_average, machine, machine_lines, write_section
 
-# benchmark the checkout this script lives in, whatever pilotdyn happens to be installed
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
-
-import pilotdyn  # noqa: E402
 from pilotdyn.io.scenario import load_preset  # noqa: E402
 from pilotdyn.model.dynamics import gravity_on  # noqa: E402
 from pilotdyn.simulation.experiment import simulate, stable_substeps  # noqa: E402
 
 SECTION = "## Virtual experiment (bench/simulate.py)"
-DOC = Path(__file__).resolve().parent.parent / "docs" / "performance.md"
-DOC_HEADER = """# Performance
-
-Wall-clock figures of pilotdyn's hot paths, with the machine they were measured on.
-Sections produced by a script are rewritten in place by that script; the others are
-written by hand.
-"""
-
-
-def cpu_model() -> str:
-    """CPU model name from /proc/cpuinfo (Linux), else what the platform module knows."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown"
-
-
-def cores() -> str:
-    logical = os.cpu_count() or 0
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        usable = logical
-    return f"{usable} usable of {logical} logical"
-
-
-def load_average() -> str:
-    try:
-        one, five, _ = os.getloadavg()
-    except (AttributeError, OSError):
-        return "unknown"
-    return f"{one:.2f} (1 min), {five:.2f} (5 min)"
-
-
-def machine() -> dict:
-    return {
-        "CPU": cpu_model(),
-        "cores": cores(),
-        "OS": f"{platform.system()} {platform.release()}",
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "pinocchio": pin.__version__,
-        "pilotdyn": f"{pilotdyn.__version__} from {Path(pilotdyn.__file__).parent}",
-        "date": _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
-    }
 
 
 def run(preset: str, runs: int, warmup: int) -> dict:
@@ -154,59 +97,9 @@ def markdown(res: dict, info: dict) -> str:
         f"| `build_mechanism()` (once) | {1e3 * res['build']:.1f} ms |",
         f"| closure violation (truth), translation | {res['closure'][0]:.2e} m |",
         f"| closure violation (truth), rotation | {res['closure'][1]:.2e} rad |",
-        "",
-        "Machine:",
-        "",
     ]
-    lines += [f"- {k}: {v}" for k, v in info.items()]
-    lines += ["", "Reproduce with `python bench/simulate.py` (add `--write` to update this section).", ""]
+    lines += machine_lines(info, "bench/simulate.py")
     return "\n".join(lines)
-
-
-def replace_section(text: str, section: str, heading: str = SECTION) -> str:
-    """``text`` with the section headed ``heading`` replaced by ``section`` (appended if absent).
-
-    A section runs from its ``## `` heading to the next ``## `` (or ``# ``) heading or the end.
-    """
-    lines = text.splitlines(keepends=True)
-    start = next((i for i, ln in enumerate(lines) if ln.rstrip() == heading), None)
-    body = section if section.endswith("\n") else section + "\n"
-    if start is None:
-        sep = "" if not text or text.endswith("\n\n") else ("\n" if text.endswith("\n") else "\n\n")
-        return text + sep + body
-    end = next((j for j in range(start + 1, len(lines))
-                if lines[j].startswith("## ") or lines[j].startswith("# ")), len(lines))
-    tail = "".join(lines[end:])
-    if tail and not body.endswith("\n\n"):
-        body += "\n"
-    return "".join(lines[:start]) + body + tail
-
-
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        if path.exists():
-            os.chmod(tmp, path.stat().st_mode & 0o777)
-        else:
-            os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def write_section(doc: Path, text: str, heading: str) -> None:
-    """Rewrite the section headed ``heading`` of ``doc`` (created ``# Performance`` if absent)."""
-    old = doc.read_text(encoding="utf-8") if doc.exists() else "# Performance\n"
-    write_atomic(doc, replace_section(old, text, heading))
 
 
 def main(argv=None) -> int:
@@ -227,9 +120,7 @@ def main(argv=None) -> int:
     block = markdown(res, info)
     print(block)
     if args.write:
-        old = args.doc.read_text(encoding="utf-8") if args.doc.exists() else DOC_HEADER
-        write_atomic(args.doc, replace_section(old, block))
-        print(f"updated {args.doc}", file=sys.stderr)
+        write_section(block, SECTION, args.doc)
     return 0
 
 

@@ -38,10 +38,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from simulate import machine, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
 
 SECTION = "## Studies: the cost of one case, and a study on 1 and 2 workers (bench/study.py)"
-DOC = HERE.parent / "docs" / "performance.md"
 HEIGHTS = [1.6, 1.7, 1.8, 1.9, 2.0]
 POINT_SEEDS = 10
 
@@ -207,14 +206,11 @@ def main(argv=None) -> int:
     if max(float(x) for x in load0.split(" / ")) > 0.5 * cores:
         lines += ["", f"The load average before the runs ({load0}) was above half the {cores} cores: other work "
                   "shared the machine, so the wall times and the speed-up are not the machine's."]
-    lines += ["", "Machine:", ""]
-    lines += [f"- {k}: {v}" for k, v in machine().items()]
-    lines += ["", "Reproduce with `python bench/study.py` (`--cases 1000 --workers 1,2` by default; add `--write` to "
-              "update this section).", ""]
+    lines += machine_lines(machine(), "bench/study.py", "; `--cases 1000 --workers 1,2` by default")
     text_md = "\n".join(lines)
     print(text_md)
     if args.write:
-        write_section(DOC, text_md, SECTION)
+        write_section(text_md, SECTION)
     return 0
 
 

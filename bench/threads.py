@@ -23,10 +23,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from simulate import machine, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
 
 SECTION = "## Threads (bench/threads.py)"
-DOC = HERE.parent / "docs" / "performance.md"
 
 
 def _env() -> dict:
@@ -103,12 +102,11 @@ def main(argv=None) -> int:
             lines.append(f"| {name} | {n}{' (default)' if n == 1 else ''} | {statistics.median(ts):.2f} | "
                          + ", ".join(f"{t:.2f}" for t in ts) + " |")
     info = machine()
-    lines += ["", "Machine: " + "; ".join(f"{k}: {v}" for k, v in info.items()), "",
-              "Reproduce with `python bench/threads.py` (`--write` updates this section).", ""]
+    lines += machine_lines(info, "bench/threads.py")
     text = "\n".join(lines)
     print(text)
     if args.write:
-        write_section(DOC, text, SECTION)
+        write_section(text, SECTION)
     return 0
 
 

@@ -19,10 +19,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from simulate import machine, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
 
 SECTION = "## Xsens import (bench/xsens.py)"
-DOC = HERE.parent / "docs" / "performance.md"
 LONG = HERE.parent / "tests" / "data" / "xsens" / "MT_012005D6_031-000_00B421AF.txt"
 TARGET_S = 1.0
 
@@ -55,12 +54,11 @@ def main(argv=None) -> int:
              "| runs (s) | " + ", ".join(f"{t:.3f}" for t in times) + " |",
              f"| per sample | {1e6 * med / rec.time.size:.1f} µs |"]
     info = machine()
-    lines += ["", "Machine: " + "; ".join(f"{k}: {v}" for k, v in info.items()), "",
-              "Reproduce with `python bench/xsens.py` (`--write` updates this section).", ""]
+    lines += machine_lines(info, "bench/xsens.py")
     text = "\n".join(lines)
     print(text)
     if args.write:
-        write_section(DOC, text, SECTION)
+        write_section(text, SECTION)
     return 0
 
 

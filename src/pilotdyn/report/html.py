@@ -1,4 +1,9 @@
-"""The validation report: one self-contained HTML page (figures inlined, no network)."""
+"""The HTML reports: self-contained pages (figures inlined, no network), one page writer.
+
+:func:`write_page` writes every page (``validate``'s and ``compare-laws``' ``report.html``
+here, ``study-report``'s in :mod:`pilotdyn.report.study`): the same head, style, figures and
+the check that the browser decoded them.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,7 @@ from pathlib import Path
 from ..io.files import atomic_path
 from ..model.linearization import Mode
 
-__all__ = ["write_report", "write_comparison_report"]
+__all__ = ["write_report", "write_comparison_report", "write_page"]
 
 _STYLE = """
 body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;color:#222}
@@ -104,11 +109,7 @@ def write_report(path, result: dict, validation: dict, figures: list[tuple[Path,
                  f'{html.escape(validation["reason"])}. No fit or identified poles are reported.</p>'
     else:
         status = f"<p>Re-simulation fit of the collective rotation: <b>{validation['fit_percent']:.3f} %</b></p>"
-    page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>pilotdyn validation: {html.escape(experiment_name)}</title>
-<style>{_STYLE}</style></head>
-<body>
-<h1>Validation of an identified arm law</h1>
+    body = f"""<h1>Validation of an identified arm law</h1>
 <p>Experiment <code>{html.escape(experiment_name)}</code>; law <b>{result['law']}</b>,
 method {result['method']}, motion {result['motion']}; regressor condition number
 {result['condition_number']:.2e}; residual RMS {result['residual_rms']:.2e} W.</p>
@@ -121,19 +122,8 @@ method {result['method']}, motion {result['motion']}; regressor condition number
 <h2>Poles of subspace models (seat acceleration to collective rotation) and modes of the linearised mechanism</h2>
 {subspace_note}
 <table><tr><th></th>{pole_head}</tr><tr><th></th>{pole_sub}</tr>{''.join(pole_rows)}</table>
-<h2>Figures</h2>
-{''.join(_img(p, c) for p, c in figures)}
-<script>
-window.addEventListener('load', function () {{
-  var imgs = Array.prototype.slice.call(document.images);
-  document.body.setAttribute('data-figures-loaded',
-    String(imgs.filter(function (i) {{ return i.complete && i.naturalWidth > 0; }}).length));
-}});
-</script>
-</body></html>
 """
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text(page, encoding="utf-8")
+    write_page(path, f"pilotdyn validation: {experiment_name}", body, figures)
 
 
 def write_comparison_report(path, comparison: dict, figures: list[tuple[Path, str]]) -> None:
@@ -168,11 +158,7 @@ def write_comparison_report(path, comparison: dict, figures: list[tuple[Path, st
     verdict = (f'<p>Winner: <b>{html.escape(comparison["winner"])}</b> ({comparison["confidence"]} evidence).</p>'
                if comparison["winner"] else '<p class="bad"><b>No candidate fits.</b></p>')
     records = ", ".join(f"<code>{html.escape(r)}</code>" for r in comparison["records"])
-    page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>pilotdyn law comparison</title>
-<style>{_STYLE}</style></head>
-<body>
-<h1>Which law? Comparison of candidate joint laws</h1>
+    body = f"""<h1>Which law? Comparison of candidate joint laws</h1>
 <p>Records {records}; {comparison["n_samples"]} samples ({comparison["n_effective"]:.0f} effectively
 independent), {comparison["folds"]} blocks per record for the cross-validation. Reference model:
 a generic per-coordinate law in {", ".join(html.escape(t) for t in comparison["reference"]["terms"])};
@@ -190,6 +176,31 @@ its held-out power error is {comparison["reference"]["cv_power_relative"]:.3g} o
 holds and no stiffness or damping is significantly negative; among those whose every parameter is
 determined (standard error below {100 * comparison["criteria"]["undetermined_relative_stderr"]:.0f} % of
 the value) the lowest BIC wins (docs/laws.md).</p>
+"""
+    write_page(path, "pilotdyn law comparison", body, figures)
+
+
+def write_page(path, title: str, body: str, figures: list[tuple[Path, str]]) -> None:
+    """Write one self-contained HTML page atomically: the reports' one page writer.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.html`` file (:func:`pilotdyn.io.files.atomic_path`).
+    title : str
+        The page's title (plain text; escaped here).
+    body : str
+        HTML of the page's content, headings included.
+    figures : list of (Path, str)
+        PNG files and their captions, inlined as data URIs under a heading "Figures"; the
+        page sets ``data-figures-loaded`` on its body to the number of figures the browser
+        decoded (a check that the report shows them).
+    """
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>{_STYLE}</style></head>
+<body>
+{body.rstrip()}
 <h2>Figures</h2>
 {''.join(_img(p, c) for p, c in figures)}
 <script>

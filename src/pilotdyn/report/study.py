@@ -11,7 +11,8 @@ From ``RESULTS.parquet`` of :func:`pilotdyn.studies.study.run_study`:
   mean ± sd, coverage), as text (``table.txt``), JSON (``summary.json``) and in the HTML;
 * figures: ``errors.png`` (box plots of the error % per parameter and group) and
   ``coverage.png`` (coverage per parameter and group, with the 95 % target);
-* ``report.html``: one self-contained page (figures inlined), like the validation report.
+* ``report.html``: one self-contained page (figures inlined), written as every report page
+  (:func:`pilotdyn.report.html.write_page`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 
 from ..errors import PilotdynError
 from ..io.files import atomic_path
+from .html import write_page
 
 __all__ = ["summarise_study", "format_study_table", "write_study_report", "Z95"]
 
@@ -233,17 +235,9 @@ def _figures(df, summary: dict, out: Path) -> list[tuple[Path, str]]:
     return figures
 
 
-def _html(summary: dict, meta: dict, figures, n: int) -> str:
-    from base64 import b64encode
-
-    style = ("body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:3px 8px;"
-             "text-align:right}th{background:#eee}td.l,th.l{text-align:left}.bad{color:#a00}"
-             "img{max-width:100%;border:1px solid #ddd}")
+def _html_body(summary: dict, meta: dict, n: int) -> str:
     e = html.escape
-    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>Study {e(meta.get('study', ''))}</title>"
-             f"<style>{style}</style></head><body>",
-             f"<h1>Study {e(meta.get('study', ''))}</h1>",
+    parts = [f"<h1>Study {e(meta.get('study', ''))}</h1>",
              f"<p>{n} cases; study file {e(meta.get('study_source', ''))}; median wall time per case "
              f"{_g(summary['wall_time']['median'])} s (total {_g(summary['wall_time']['total'])} s of worker time)."
              "</p>"]
@@ -271,16 +265,11 @@ def _html(summary: dict, meta: dict, figures, n: int) -> str:
                          f"<td>{_g(r.get('coverage_se'), '.3f')}</td></tr>")
     parts.append("</table><p>Coverage: fraction of cases whose 95 % interval value ± 1.96 se holds the imposed "
                  "value; red where it differs from 0.95 by more than twice its binomial standard error.</p>")
-    for path, alt in figures:
-        data = b64encode(path.read_bytes()).decode("ascii")
-        parts.append(f"<figure><img alt='{e(alt)}' src='data:image/png;base64,{data}'/>"
-                     f"<figcaption>{e(alt)}</figcaption></figure>")
     if summary["failures"]:
         parts.append("<h2>Failed cases</h2><table><tr><th class='l'>reason</th><th>cases</th></tr>")
         for reason, count in sorted(summary["failures"].items(), key=lambda kv: -kv[1]):
             parts.append(f"<tr><td class='l'>{e(reason)}</td><td>{count}</td></tr>")
         parts.append("</table>")
-    parts.append("</body></html>")
     return "\n".join(parts)
 
 
@@ -326,6 +315,5 @@ def write_study_report(results, out_dir) -> str:
                                   default=float), encoding="utf-8")
     with atomic_path(out / "table.txt") as tmp:
         tmp.write_text(table + "\n", encoding="utf-8")
-    with atomic_path(out / "report.html") as tmp:
-        tmp.write_text(_html(summary, meta, figures, len(df)), encoding="utf-8")
+    write_page(out / "report.html", f"Study {meta.get('study', '')}", _html_body(summary, meta, len(df)), figures)
     return table

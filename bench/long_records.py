@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
-from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, publish  # noqa: E402
 
 SECTION = "## Long records: memory and time per command (bench/long_records.py)"
 
@@ -121,9 +121,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="pilotdyn-long-") as tmp:
         rows = run(args.durations, args.preset, Path(tmp))
     block = markdown(rows, info, args.preset)
-    print(block)
-    if args.write:
-        write_section(block, SECTION, args.doc)
+    publish(block, SECTION, args.write, args.doc)
     return 0
 
 

@@ -20,7 +20,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, publish  # noqa: E402
 
 from pilotdyn.io.scenario import load_preset  # noqa: E402
 from pilotdyn.simulation.run import run_scenario  # noqa: E402
@@ -74,11 +74,9 @@ def main(argv=None) -> int:
               for n, t, r in cases]
     lines += machine_lines(info, "bench/noise.py", "; the full tables are in `docs/noise-study.md`")
     text = "\n".join(lines)
-    print(text)
+    publish(text, SECTION, args.write)
     for _, _, r in cases:
         print("```\n" + format_noise_table(r) + "\n```\n")
-    if args.write:
-        write_section(text, SECTION)
     return 0
 
 

@@ -37,7 +37,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from performance_doc import machine, machine_lines, write_section  # noqa: E402
+from performance_doc import machine, machine_lines, publish  # noqa: E402
 
 from pilotdyn.cli import main  # noqa: E402
 from pilotdyn.io.hdf5 import write_experiment  # noqa: E402
@@ -121,9 +121,7 @@ def main_bench(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         rows = [one(d, a, Path(tmp)) for d in args.durations for a in args.accuracies]
     text = markdown(rows)
-    print(text)
-    if args.write:
-        write_section(text, SECTION)
+    publish(text, SECTION, args.write)
     return 0
 
 

@@ -24,7 +24,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, publish  # noqa: E402
 
 from pilotdyn.estimation.identification import identify_power_balance  # noqa: E402
 from pilotdyn.estimation.reconstruction import reconstruct  # noqa: E402
@@ -93,9 +93,7 @@ def main(argv=None) -> int:
     rows = stages(args.runs)
     total, total_runs = whole(args.runs)
     text = markdown(rows, total, total_runs, machine())
-    print(text)
-    if args.write:
-        write_section(text, SECTION)
+    publish(text, SECTION, args.write)
     return 0
 
 

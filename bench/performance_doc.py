@@ -2,7 +2,8 @@
 
 Every bench prints a markdown section headed ``## Title (bench/NAME.py)``; with ``--write``
 it replaces that section of its page (``docs/performance.md`` unless it says otherwise)
-through :func:`write_section`, leaving the other sections as they are. :func:`machine`
+through :func:`write_section` (:func:`publish` prints it and writes it), leaving the other
+sections as they are. :func:`machine`
 describes the computer the figures were measured on, :func:`machine_lines` prints it and
 the command that reproduces the section, the same way in every section.
 """
@@ -138,3 +139,11 @@ def write_section(text: str, heading: str, doc: Path = DOC) -> None:
     with atomic_path(doc) as tmp:
         Path(tmp).write_text(replace_section(old, text, heading), encoding="utf-8")
     print(f"updated {doc}", file=sys.stderr)
+
+
+def publish(text: str, heading: str, write: bool, doc: Path = DOC) -> None:
+    """Print a bench's section and, with ``--write`` (``write``), rewrite it in ``doc``
+    (:func:`write_section`)."""
+    print(text)
+    if write:
+        write_section(text, heading, doc)

@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from performance_doc import machine, machine_lines, write_section  # noqa: E402
+from performance_doc import machine, machine_lines, publish  # noqa: E402
 
 SECTION = "## The plain command on the noisy cases (bench/plain.py)"
 DOC = HERE.parent / "docs" / "identification.md"
@@ -99,9 +99,7 @@ def main(argv=None) -> int:
     info = machine()
     lines += machine_lines(info, "bench/plain.py")
     text = "\n".join(lines)
-    print(text)
-    if args.write:
-        write_section(text, SECTION, DOC)
+    publish(text, SECTION, args.write, DOC)
     return 0
 
 

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 # first: it puts this checkout's src/ on the path (benchmark it, whatever pilotdyn is installed)
-from performance_doc import DOC, load_average, machine, machine_lines, write_section
+from performance_doc import DOC, load_average, machine, machine_lines, publish
 
 from pilotdyn.io.scenario import load_preset  # noqa: E402
 from pilotdyn.model.dynamics import gravity_on  # noqa: E402
@@ -118,9 +118,7 @@ def main(argv=None) -> int:
     info = machine()
     info["load average before the runs"] = load
     block = markdown(res, info)
-    print(block)
-    if args.write:
-        write_section(block, SECTION, args.doc)
+    publish(block, SECTION, args.write, args.doc)
     return 0
 
 

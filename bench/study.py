@@ -38,7 +38,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, publish  # noqa: E402
 
 SECTION = "## Studies: the cost of one case, and a study on 1 and 2 workers (bench/study.py)"
 HEIGHTS = [1.6, 1.7, 1.8, 1.9, 2.0]
@@ -208,9 +208,7 @@ def main(argv=None) -> int:
                   "shared the machine, so the wall times and the speed-up are not the machine's."]
     lines += machine_lines(machine(), "bench/study.py", "; `--cases 1000 --workers 1,2` by default")
     text_md = "\n".join(lines)
-    print(text_md)
-    if args.write:
-        write_section(text_md, SECTION)
+    publish(text_md, SECTION, args.write)
     return 0
 
 

@@ -23,7 +23,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 sys.path.insert(0, str(HERE))
 
-from performance_doc import DOC, machine, machine_lines, write_section  # noqa: E402
+from performance_doc import DOC, machine, machine_lines, publish  # noqa: E402
 
 SECTION = "## Threads (bench/threads.py)"
 
@@ -104,9 +104,7 @@ def main(argv=None) -> int:
     info = machine()
     lines += machine_lines(info, "bench/threads.py")
     text = "\n".join(lines)
-    print(text)
-    if args.write:
-        write_section(text, SECTION)
+    publish(text, SECTION, args.write)
     return 0
 
 

@@ -316,6 +316,37 @@ def load_osim_arm(path, mapping: dict | None = None, check_poses: int = 5) -> Os
     """
     osim = opensim_module()
     path = Path(path)
+    model, state, digest = _open_model(osim, path)
+    r = _Reader(osim, model, state, str(path))
+    mapping = mapping or {}
+    names = {**ARM_JOINTS, **mapping.get("joints", {})}
+    joints = {role: r.joint(names[role], role) for role in ARM_JOINTS}
+    grasp = _find_grasp(r, joints)
+    joints["grip"] = _grip_joint(r, mapping.get("joints", {}).get("grip"), grasp.handle)
+    bodies = _check_topology(r, joints, grasp)
+    X_seat = _seat_placement(r, bodies.seat)
+    tree, grip_side, collective_side, coordinate_names = _build_tree(r, joints, grasp, bodies, X_seat, path.stem)
+    mech = _mechanism(tree, grip_side, collective_side, bodies, coordinate_names, str(path))
+    res = mech.closure_residual(mech.q0())
+    if np.max(np.abs(res)) > 1e-9:
+        r.fail(f"the WeldConstraint {grasp.weld.getName()!r} is violated by {np.max(np.abs(res)):.2e} in the "
+               "initial pose")
+    q_init = np.array([tree.initial[c] for c in coordinate_names])
+    # (b)'s handle hangs on the collective in OpenSim and on the hand here: the same only on the
+    # closure, so it is left out of the open-chain comparison (the closure check above holds it)
+    checked = bodies.moving - ({bodies.handle} if grasp.welded_to_hand else set())
+    _check_kinematics(r, mech, coordinate_names, q_init, {b: tree.body_joint[b] for b in checked},
+                      tree.body_frame, X_seat, check_poses)
+    mounts = _imu_mounts(r, mapping.get("sensors", {}), {bodies.upper_arm: "upper_arm", bodies.forearm: "forearm"},
+                         bodies.moving)
+    gravity = _vec(model.getGravity())
+    joint_names = {role: j.getName() for role, j in joints.items()}
+    return OsimArm(mechanism=mech, mounts=mounts, gravity=gravity, initial_values=q_init, path=str(path),
+                   sha256=digest, joints=joint_names)
+
+
+def _open_model(osim, path: Path):
+    """OpenSim's model of the file, its initial (assembled) state, and the file's SHA-256."""
     if not path.is_file():
         raise ConfigurationError(f"{path}: no such file")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
@@ -325,11 +356,46 @@ def load_osim_arm(path, mapping: dict | None = None, check_poses: int = 5) -> Os
     except Exception as exc:  # OpenSim raises its own exception types (RuntimeError subclasses)
         text = str(exc).strip().splitlines()
         raise ConfigurationError(f"{path}: OpenSim cannot load the model ({text[0] if text else type(exc).__name__})") from None
-    r = _Reader(osim, model, state, str(path))
-    mapping = mapping or {}
-    names = {**ARM_JOINTS, **mapping.get("joints", {})}
-    joints = {role: r.joint(names[role], role) for role in ARM_JOINTS}
-    # the grasp: one weld between the collective and a body on a pin carried by the hand
+    return model, state, digest
+
+
+@dataclass(frozen=True)
+class _ArmBodies:
+    """The model's names of the bodies pilotdyn's mechanism has (``seat``: ground or the
+    shaker's translating body; ``handle``: the body on the grip's joint, welded)."""
+
+    seat: str
+    upper_arm: str
+    forearm: str
+    hand: str
+    handle: str
+    collective: str
+
+    @property
+    def moving(self) -> set:
+        """The five bodies the arm's joints carry."""
+        return {self.upper_arm, self.forearm, self.hand, self.handle, self.collective}
+
+
+@dataclass(frozen=True)
+class _Grasp:
+    """The enforced WeldConstraint and which way round it holds the arm: (a) the grip head
+    welded to the collective (``frames``: its frames on the head and on the collective), or
+    (b) the hand welded to a handle on the collective (``welded_to_hand``). ``handle`` is
+    the body on the grip's joint (the grip head, or the handle); the names are the model's."""
+
+    weld: object
+    welded_to_hand: bool
+    hand: str
+    handle: str
+    collective: str
+    frames: tuple | None
+
+
+def _find_grasp(r, joints: dict) -> _Grasp:
+    """The one enforced WeldConstraint, between the collective and a body on a pin carried by
+    the hand (a), or between the hand and a body carried by the collective (b)."""
+    osim, model, state = r.osim, r.model, r.state
     cons = model.getConstraintSet()
     welds = []
     for i in range(cons.getSize()):
@@ -344,10 +410,9 @@ def load_osim_arm(path, mapping: dict | None = None, check_poses: int = 5) -> Os
         r.fail(f"{len(welds)} enforced WeldConstraints; pilotdyn needs exactly one, the grasp "
                "(grip head welded to the collective)")
     weld = welds[0]
-    f1, f2 = weld.getConnectee("frame1"), weld.getConnectee("frame2")
-    f1 = osim.PhysicalFrame.safeDownCast(f1)
-    f2 = osim.PhysicalFrame.safeDownCast(f2)
-    coll_parent, _, coll_body, _ = r.offsets(joints["collective"])
+    f1 = osim.PhysicalFrame.safeDownCast(weld.getConnectee("frame1"))
+    f2 = osim.PhysicalFrame.safeDownCast(weld.getConnectee("frame2"))
+    coll_body = r.offsets(joints["collective"])[2]
     hand = r.offsets(joints["wrist"])[2]
     b1, b2 = r.base(f1), r.base(f2)
     # the grasp, either way round: (a) a grip head on a pin on the hand, welded to the collective
@@ -355,34 +420,49 @@ def load_osim_arm(path, mapping: dict | None = None, check_poses: int = 5) -> Os
     # to it -- read as (a): the handle's inertia rides with the hand it is welded to, and the
     # grip head on the hand's pin takes a share of the collective's (exact: welded to it)
     if coll_body in (b1, b2):
-        welded_to_hand = False
         head, head_frame, coll_frame = (b2, f2, f1) if b1 == coll_body else (b1, f1, f2)
+        welded_to_hand, frames = False, (head_frame, coll_frame)
     elif hand in (b1, b2):
-        welded_to_hand = True
         head = b2 if b1 == hand else b1
+        welded_to_hand, frames = True, None
     else:
         r.fail(f"the WeldConstraint {weld.getName()!r} joins {b1!r} and {b2!r}: pilotdyn's grasp welds the "
                f"collective ({coll_body!r}) or the hand ({hand!r}) to the body on the grip's PinJoint")
-    jointset = model.getJointSet()
+    return _Grasp(weld=weld, welded_to_hand=welded_to_hand, hand=hand, handle=head, collective=coll_body,
+                  frames=frames)
+
+
+def _carriers(r) -> dict:
+    """Body name -> the joints whose child it is."""
+    jointset = r.model.getJointSet()
     child_of = {}
     for i in range(jointset.getSize()):
         j = jointset.get(i)
         child_of.setdefault(r.base(j.getChildFrame()), []).append(j)
-    grip_name = mapping.get("joints", {}).get("grip")
-    if grip_name is not None:
-        joints["grip"] = r.joint(grip_name, "grip")
-    else:
-        carriers = child_of.get(head, [])
-        if len(carriers) != 1:
-            r.fail(f"the welded body {head!r} is not carried by exactly one joint")
-        joints["grip"] = carriers[0]
-    # topology
+    return child_of
+
+
+def _grip_joint(r, name: str | None, head: str):
+    """The grip's joint: the mapping's ``name``, else the one joint carrying the welded body."""
+    if name is not None:
+        return r.joint(name, "grip")
+    carriers = _carriers(r).get(head, [])
+    if len(carriers) != 1:
+        r.fail(f"the welded body {head!r} is not carried by exactly one joint")
+    return carriers[0]
+
+
+def _check_topology(r, joints: dict, grasp: _Grasp) -> _ArmBodies:
+    """The arm's bodies, once the joints chain them as pilotdyn's mechanism does (shoulder and
+    collective on the seat, elbow, wrist, grip in turn) and no other joint moves one."""
+    hand, head, coll_body = grasp.hand, grasp.handle, grasp.collective
+    coll_parent = r.offsets(joints["collective"])[0]
     s_parent, _, upper, _ = r.offsets(joints["shoulder"])
     e_parent, _, fore, _ = r.offsets(joints["elbow"])
     w_parent, _, _, _ = r.offsets(joints["wrist"])
     g_parent, _, g_child, _ = r.offsets(joints["grip"])
     for role, parent, expected in (("elbow", e_parent, upper), ("wrist", w_parent, fore),
-                                   ("grip", g_parent, coll_body if welded_to_hand else hand)):
+                                   ("grip", g_parent, coll_body if grasp.welded_to_hand else hand)):
         if parent != expected:
             r.fail(f"joint {joints[role].getName()!r} ({role}) hangs on {parent!r}, not on {expected!r}")
     if g_child != head:
@@ -390,44 +470,68 @@ def load_osim_arm(path, mapping: dict | None = None, check_poses: int = 5) -> Os
     if s_parent != coll_parent:
         r.fail(f"the shoulder hangs on {s_parent!r} and the collective on {coll_parent!r}: both must "
                "hang on the seat")
-    seat = s_parent
-    arm_bodies = {upper, fore, hand, head, coll_body}
-    if len(arm_bodies) != 5 or seat in arm_bodies:
+    bodies = _ArmBodies(seat=s_parent, upper_arm=upper, forearm=fore, hand=hand, handle=head, collective=coll_body)
+    if len(bodies.moving) != 5 or bodies.seat in bodies.moving:
         r.fail("the shoulder, elbow, wrist, grip and collective joints must carry five different bodies")
     used = {j.getName() for j in joints.values()}
+    jointset = r.model.getJointSet()
     for i in range(jointset.getSize()):
         j = jointset.get(i)
         if j.getName() in used:
             continue
-        if r.base(j.getParentFrame()) in arm_bodies or r.base(j.getChildFrame()) in arm_bodies:
+        if r.base(j.getParentFrame()) in bodies.moving or r.base(j.getChildFrame()) in bodies.moving:
             r.fail(f"joint {j.getName()!r} ({j.getConcreteClassName()}) moves an arm body; pilotdyn's "
                    "mechanism has only the shoulder, elbow, wrist, grip and collective")
-    # the seat: ground, or a body whose joints only translate (the shaker)
-    X_seat = _se3(model.getBodySet().get(seat).getTransformInGround(state)) if seat != "ground" else pin.SE3.Identity()
-    if seat != "ground":
-        body = seat
-        while body != "ground":
-            carriers = child_of.get(body, [])
-            if len(carriers) != 1:
-                r.fail(f"the seat body {body!r} is not carried by exactly one joint")
-            j = carriers[0]
-            for k in range(j.numCoordinates()):
-                if j.get_coordinates(k).getMotionType() != _TRANSLATIONAL:
-                    r.fail(f"joint {j.getName()!r} rotates the seat; pilotdyn's seat only translates")
-            body = r.base(j.getParentFrame())
-        if np.max(np.abs(X_seat.rotation - np.eye(3))) > 1e-9:
-            r.fail(f"the seat body {seat!r} is turned against ground; its axes must be the world's")
-    # Pinocchio model: ground is the base (the seat's placement at the initial time)
-    model_pin = pin.Model()
-    model_pin.name = path.stem
-    coord_set = model.getCoordinateSet()
-    initial = {}
-    body_joint, body_frame = {}, {}
+    return bodies
 
-    def add(role, parent_jid, parent_placement):
-        j = joints[role]
-        _, X_P_Jp, child, X_C_Jc = r.offsets(j)
-        steps, coords = r.motion(j, role)
+
+def _seat_placement(r, seat: str) -> pin.SE3:
+    """The seat's placement in ground in the initial pose: ground, or a body whose joints only
+    translate (the shaker) and whose axes are the world's."""
+    if seat == "ground":
+        return pin.SE3.Identity()
+    X_seat = _se3(r.model.getBodySet().get(seat).getTransformInGround(r.state))
+    child_of = _carriers(r)
+    body = seat
+    while body != "ground":
+        carriers = child_of.get(body, [])
+        if len(carriers) != 1:
+            r.fail(f"the seat body {body!r} is not carried by exactly one joint")
+        j = carriers[0]
+        for k in range(j.numCoordinates()):
+            if j.get_coordinates(k).getMotionType() != _TRANSLATIONAL:
+                r.fail(f"joint {j.getName()!r} rotates the seat; pilotdyn's seat only translates")
+        body = r.base(j.getParentFrame())
+    if np.max(np.abs(X_seat.rotation - np.eye(3))) > 1e-9:
+        r.fail(f"the seat body {seat!r} is turned against ground; its axes must be the world's")
+    return X_seat
+
+
+class _TreeBuilder:
+    """Pinocchio's tree of the arm, one model joint at a time (ground is the base: the seat's
+    placement at the initial time).
+
+    Attributes
+    ----------
+    model : pinocchio.Model
+    initial : dict of str to float
+        rad, each coordinate's value in the model's initial pose.
+    body_joint, body_frame : dict
+        Per model body, its Pinocchio joint and its frame in that joint's frame.
+    """
+
+    def __init__(self, r, joints: dict, name: str):
+        self.r, self.joints = r, joints
+        self.model = pin.Model()
+        self.model.name = name
+        self.initial, self.body_joint, self.body_frame = {}, {}, {}
+
+    def add(self, role: str, parent_jid: int, parent_placement: pin.SE3):
+        """Add the joint of ``role`` and its child body; its last Pinocchio joint and its
+        coordinates' names."""
+        _, X_P_Jp, child, X_C_Jc = self.r.offsets(self.joints[role])
+        steps, coords = self.r.motion(self.joints[role], role)
+        coord_set = self.r.model.getCoordinateSet()
         placement = parent_placement * X_P_Jp
         jid = parent_jid
         for step in steps:
@@ -435,66 +539,65 @@ def load_osim_arm(path, mapping: dict | None = None, check_poses: int = 5) -> Os
                 placement = placement * step[1]
                 continue
             _, axis, cname = step
-            q0 = coord_set.get(cname).getValue(state)
-            initial[cname] = q0
+            q0 = coord_set.get(cname).getValue(self.r.state)
+            self.initial[cname] = q0
             # a turn about the model's axis a is R_a Rz(q) R_a^T, R_a's third column a: the
             # joint frame carries a on its z (pilotdyn's batch kinematics take RX, RY, RZ joints)
             kind, to_axis = _revolute(axis)
             placement = placement * _rot(axis, q0) * to_axis
-            jid = model_pin.addJoint(jid, kind, placement, COORDINATES[model_pin.njoints - 1])
+            jid = self.model.addJoint(jid, kind, placement, COORDINATES[self.model.njoints - 1])
             placement = to_axis.inverse()
         # the child body: its frame in the last joint's frame
         X_J_C = placement * X_C_Jc.inverse()
-        model_pin.appendBodyToJoint(jid, _inertia(model.getBodySet().get(child)).se3Action(X_J_C),
-                                    pin.SE3.Identity())
-        body_joint[child], body_frame[child] = jid, X_J_C
+        self.model.appendBodyToJoint(jid, _inertia(self.r.model.getBodySet().get(child)).se3Action(X_J_C),
+                                     pin.SE3.Identity())
+        self.body_joint[child], self.body_frame[child] = jid, X_J_C
         return jid, coords
 
-    base_placement = X_seat
-    js, cs = add("shoulder", 0, base_placement)
-    je, ce = add("elbow", js, body_frame[upper])
-    jw, cw = add("wrist", je, body_frame[fore])
-    if not welded_to_hand:
-        jg, cg = add("grip", jw, body_frame[hand])
-        jc, cc = add("collective", 0, base_placement)
-        X_head_F = _se3(head_frame.findTransformInBaseFrame())
-        X_coll_F = _se3(coll_frame.findTransformInBaseFrame())
-        weld1, weld2 = body_frame[head] * X_head_F, body_frame[coll_body] * X_coll_F
+
+def _build_tree(r, joints: dict, grasp: _Grasp, bodies: _ArmBodies, X_seat: pin.SE3, name: str):
+    """The tree joint by joint; the builder, the grasp's two sides ``(joint id, placement)``
+    and the coordinates' names in pilotdyn's order."""
+    tree = _TreeBuilder(r, joints, name)
+    hand, head, coll_body = bodies.hand, bodies.handle, bodies.collective
+    js, cs = tree.add("shoulder", 0, X_seat)
+    je, ce = tree.add("elbow", js, tree.body_frame[bodies.upper_arm])
+    jw, cw = tree.add("wrist", je, tree.body_frame[bodies.forearm])
+    if not grasp.welded_to_hand:
+        jg, cg = tree.add("grip", jw, tree.body_frame[hand])
+        jc, cc = tree.add("collective", 0, X_seat)
+        head_frame, coll_frame = grasp.frames
+        weld1 = tree.body_frame[head] * _se3(head_frame.findTransformInBaseFrame())
+        weld2 = tree.body_frame[coll_body] * _se3(coll_frame.findTransformInBaseFrame())
     else:
-        jg, cg, jc, cc, weld1, weld2 = _grip_on_collective(r, model_pin, joints["grip"], jw, hand, head, coll_body,
-                                                           body_frame, body_joint, initial, add, base_placement)
-    if tuple(model_pin.names[1:]) != COORDINATES:
-        raise RuntimeError(f"unexpected joint order {tuple(model_pin.names[1:])}")
-    coordinate_names = tuple(cs + ce + cw + cg + cc)
-    constraint = pin.RigidConstraintModel(pin.ContactType.CONTACT_6D, model_pin, jg, weld1,
-                                          jc, weld2, pin.ReferenceFrame.LOCAL)
+        jg, cg, jc, cc, weld1, weld2 = _grip_on_collective(r, tree, joints["grip"], jw, hand, head, coll_body,
+                                                           X_seat)
+    if tuple(tree.model.names[1:]) != COORDINATES:
+        raise RuntimeError(f"unexpected joint order {tuple(tree.model.names[1:])}")
+    return tree, (jg, weld1), (jc, weld2), tuple(cs + ce + cw + cg + cc)
+
+
+def _mechanism(tree: _TreeBuilder, grip_side, collective_side, bodies: _ArmBodies, coordinate_names,
+               source: str) -> Mechanism:
+    """The Mechanism of the tree: the grasp's 6D constraint, frames named by pilotdyn's
+    bodies (and by the model's)."""
+    model_pin = tree.model
+    constraint = pin.RigidConstraintModel(pin.ContactType.CONTACT_6D, model_pin, grip_side[0], grip_side[1],
+                                          collective_side[0], collective_side[1], pin.ReferenceFrame.LOCAL)
     constraint.name = "grasp"
-    aliases = {"upper_arm": upper, "forearm": fore, "hand": hand, "handle": head, "collective": coll_body}
-    body_joints = {alias: body_joint[b] for alias, b in aliases.items()}
-    body_placements = {alias: body_frame[b] for alias, b in aliases.items()}
-    for b in arm_bodies:
-        body_joints.setdefault(b, body_joint[b])
-        body_placements.setdefault(b, body_frame[b])
+    aliases = {"upper_arm": bodies.upper_arm, "forearm": bodies.forearm, "hand": bodies.hand,
+               "handle": bodies.handle, "collective": bodies.collective}
+    body_joints = {alias: tree.body_joint[b] for alias, b in aliases.items()}
+    body_placements = {alias: tree.body_frame[b] for alias, b in aliases.items()}
+    for b in bodies.moving:
+        body_joints.setdefault(b, tree.body_joint[b])
+        body_placements.setdefault(b, tree.body_frame[b])
     for alias, jid in body_joints.items():
         if not model_pin.existFrame(alias):
             model_pin.addFrame(pin.Frame(alias, jid, body_placements[alias], pin.FrameType.OP_FRAME))
-    mech = Mechanism(model=model_pin, constraint=constraint, pose=None, segments=None, cockpit=None,
+    return Mechanism(model=model_pin, constraint=constraint, pose=None, segments=None, cockpit=None,
                      body_joints=body_joints, body_placements=body_placements,
-                     coordinate_names=coordinate_names, source=str(path))
-    res = mech.closure_residual(mech.q0())
-    if np.max(np.abs(res)) > 1e-9:
-        r.fail(f"the WeldConstraint {weld.getName()!r} is violated by {np.max(np.abs(res)):.2e} in the initial pose")
-    q_init = np.array([initial[c] for c in coordinate_names])
-    # (b)'s handle hangs on the collective in OpenSim and on the hand here: the same only on the
-    # closure, so it is left out of the open-chain comparison (the closure check above holds it)
-    checked = arm_bodies - ({head} if welded_to_hand else set())
-    _check_kinematics(r, mech, coordinate_names, q_init, {b: body_joint[b] for b in checked},
-                      body_frame, X_seat, check_poses)
-    mounts = _imu_mounts(r, mapping.get("sensors", {}), {upper: "upper_arm", fore: "forearm"}, arm_bodies)
-    gravity = _vec(model.getGravity())
-    joint_names = {role: j.getName() for role, j in joints.items()}
-    return OsimArm(mechanism=mech, mounts=mounts, gravity=gravity, initial_values=q_init, path=str(path),
-                   sha256=digest, joints=joint_names)
+                     coordinate_names=coordinate_names, source=source)
 
 
 #: share of the collective's inertia given to the grip head when the model welds the hand to a
@@ -502,17 +605,16 @@ def load_osim_arm(path, mapping: dict | None = None, check_poses: int = 5) -> Os
 GRIP_HEAD_SHARE = 0.5
 
 
-def _grip_on_collective(r, model_pin, grip, jw, hand, head, coll_body, body_frame, body_joint, initial, add,
-                        base_placement):
+def _grip_on_collective(r, tree, grip, jw, hand, head, coll_body, base_placement):
     """Grasp (b): the model's PinJoint carries the handle on the collective, the hand is welded to
     it. Built as pilotdyn's tree: the handle's inertia on the hand (its pose there from the
     assembled initial pose), a grip joint on the hand about the same axis carrying a grip head
     with a share of the collective's inertia, welded to the collective at the pin's frame."""
-    osim, model, state = r.osim, r.model, r.state
+    model, state = r.model, r.state
+    model_pin, body_frame, body_joint = tree.model, tree.body_frame, tree.body_joint
     if grip.getConcreteClassName() != "PinJoint":
         r.fail(f"joint {grip.getName()!r} (grip) carries the handle on the collective as a "
                f"{grip.getConcreteClassName()}; pilotdyn reads a PinJoint there")
-    del osim
     r.motion(grip, "grip")  # its coordinate: one, rotational, free
     bodies = model.getBodySet()
     X_G_hand = _se3(bodies.get(hand).getTransformInGround(state))
@@ -525,7 +627,7 @@ def _grip_on_collective(r, model_pin, grip, jw, hand, head, coll_body, body_fram
     _, X_C_Jp, _, X_H_Jc = r.offsets(grip)
     cname = grip.get_coordinates(0).getName()
     q0 = grip.get_coordinates(0).getValue(state)
-    initial[cname] = q0
+    tree.initial[cname] = q0
     # the pin turns Jc against Jp by q about z: the grip joint turns Jp against Jc by -q
     placement = body_frame[head] * X_H_Jc * _rot(np.array([0.0, 0.0, 1.0]), -q0)
     jg = model_pin.addJoint(jw, pin.JointModelRZ(), placement, COORDINATES[model_pin.njoints - 1])
@@ -533,7 +635,7 @@ def _grip_on_collective(r, model_pin, grip, jw, hand, head, coll_body, body_fram
     share = pin.Inertia(GRIP_HEAD_SHARE * coll_inertia.mass, coll_inertia.lever,
                         GRIP_HEAD_SHARE * coll_inertia.inertia)
     model_pin.appendBodyToJoint(jg, share.se3Action(X_C_Jp.inverse()), pin.SE3.Identity())
-    jc, cc = add("collective", 0, base_placement)
+    jc, cc = tree.add("collective", 0, base_placement)
     rest = pin.Inertia((1 - GRIP_HEAD_SHARE) * coll_inertia.mass, coll_inertia.lever,
                        (1 - GRIP_HEAD_SHARE) * coll_inertia.inertia)
     model_pin.inertias[jc] = rest.se3Action(body_frame[coll_body])

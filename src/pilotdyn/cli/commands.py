@@ -28,6 +28,27 @@ if TYPE_CHECKING:  # the commands import the library lazily (a fast --help)
 __all__ = ["cmd_import", "cmd_export_measured", "cmd_model", "cmd_simulate", "cmd_modes", "cmd_noise_study", "cmd_reconstruct", "cmd_identify", "cmd_compare_laws", "cmd_paper", "cmd_validate", "cmd_export_osim"]
 
 
+#: The sections every command's docstring shares (:func:`_command` appends them).
+_COMMAND_DOC = """
+
+Parameters
+----------
+args : argparse.Namespace
+    The options of :func:`pilotdyn.cli.parser.build_parser`.
+
+Returns
+-------
+int
+    Exit status (docs/cli.md, "Exit statuses").
+"""
+
+
+def _command(function):
+    """Mark a ``cmd_NAME(args) -> int``: its one-line docstring gets :data:`_COMMAND_DOC`."""
+    function.__doc__ = function.__doc__.rstrip() + _COMMAND_DOC
+    return function
+
+
 def _scenario_of(args):
     """The scenario a command names: a SCENARIO file or ``--preset NAME``, exactly one."""
     from ..io.scenario import load_preset, load_scenario
@@ -37,19 +58,9 @@ def _scenario_of(args):
     return load_preset(args.preset) if args.preset else load_scenario(args.scenario)
 
 
+@_command
 def cmd_simulate(args) -> int:
-    """``pilotdyn simulate``: run a scenario's virtual test and write its experiment file (docs/scenario.md, docs/experiment-file.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn simulate``: run a scenario's virtual test and write its experiment file (docs/scenario.md, docs/experiment-file.md)."""
     from ..io.hdf5 import write_experiment
     from ..model.dynamics import gravity_on
     from ..simulation.measurement import apply_measurement_noise
@@ -80,19 +91,9 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+@_command
 def cmd_modes(args) -> int:
-    """``pilotdyn modes``: modes of the mechanism linearised about its initial configuration (docs/mechanism.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn modes``: modes of the mechanism linearised about its initial configuration (docs/mechanism.md)."""
     from ..model.dynamics import gravity_on
     from ..model.linearization import linearize
     from ..model.mechanism import COORDINATES
@@ -117,19 +118,9 @@ def cmd_modes(args) -> int:
     return 0
 
 
+@_command
 def cmd_noise_study(args) -> int:
-    """``pilotdyn noise-study``: ID and ID+KIN over noise draws of a scenario (docs/noise-study.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn noise-study``: ID and ID+KIN over noise draws of a scenario (docs/noise-study.md)."""
     from ..io.files import write_json
     from ..model.laws import LAW_KINDS
     from ..studies.noise_study import format_noise_table, run_noise_study
@@ -349,19 +340,9 @@ def _print_parameters(parameters: list) -> None:
               + (f" ({err:+.3f} %)" if err is not None else "") + (" " + ",".join(p["flags"]) if p["flags"] else ""))
 
 
+@_command
 def cmd_reconstruct(args) -> int:
-    """``pilotdyn reconstruct``: the joint motion of an experiment, written as MOTION.h5 (docs/motion-file.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn reconstruct``: the joint motion of an experiment, written as MOTION.h5 (docs/motion-file.md)."""
     from ..io.files import check_outputs
     from ..io.hdf5 import write_motion
 
@@ -454,19 +435,9 @@ def _inertia_prior(args):
     return prior_stderr(body, args.collective_uncertainty)
 
 
+@_command
 def cmd_design(args) -> int:
-    """``pilotdyn design``: D-optimal records for a law, before any test (docs/identifiability.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn design``: D-optimal records for a law, before any test (docs/identifiability.md)."""
     from pathlib import Path
 
     from ..studies.design import design_records, write_design
@@ -502,19 +473,9 @@ def cmd_design(args) -> int:
     return 0
 
 
+@_command
 def cmd_identify(args) -> int:
-    """``pilotdyn identify``: a joint law by the power balance, written as RESULT.json (docs/identification.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn identify``: a joint law by the power balance, written as RESULT.json (docs/identification.md)."""
     from ..estimation.identification import METHODS
     from ..io.files import check_outputs, write_json
 
@@ -711,19 +672,9 @@ def _comparison(args, paths):
                         imposed=imposed)
 
 
+@_command
 def cmd_compare_laws(args) -> int:
-    """``pilotdyn compare-laws``: candidate laws fitted on one or more records and ranked.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn compare-laws``: candidate laws fitted on one or more records and ranked."""
     from pathlib import Path
 
     from ..io.files import atomic_paths, check_outputs, write_json
@@ -775,19 +726,9 @@ def cmd_compare_laws(args) -> int:
     return 0
 
 
+@_command
 def cmd_paper(args) -> int:
-    """``pilotdyn paper``: the paper's tables from the built-in cases (docs/identification.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn paper``: the paper's tables from the built-in cases (docs/identification.md)."""
     from ..io.files import atomic_paths, check_outputs, write_json
     from ..studies.noise_study import NOISE_CASES, format_noise_table, run_noise_case
     from ..studies.paper import (
@@ -914,19 +855,9 @@ def _check_same_experiment(result: dict, args) -> None:
         print(f"pilotdyn: warning: {msg}; validating anyway (--force)", file=sys.stderr)
 
 
+@_command
 def cmd_validate(args) -> int:
-    """``pilotdyn validate``: re-simulation with an identified law, poles, feedthrough, report (docs/validation.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn validate``: re-simulation with an identified law, poles, feedthrough, report (docs/validation.md)."""
     from pathlib import Path
 
     from ..io.files import atomic_paths, check_outputs, write_json
@@ -992,19 +923,9 @@ def _name_model_coordinates(out: dict, mech) -> None:
         p["model_coordinate"] = names[0] if len(names) == 1 else names
 
 
+@_command
 def cmd_export_osim(args) -> int:
-    """``pilotdyn export-osim``: the arm-collective mechanism and its test as an OpenSim model (docs/opensim.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn export-osim``: the arm-collective mechanism and its test as an OpenSim model (docs/opensim.md)."""
     from ..io.files import check_outputs
     from ..io.opensim import write_arm_osim
 
@@ -1027,19 +948,9 @@ def cmd_export_osim(args) -> int:
     return 0
 
 
+@_command
 def cmd_model(args) -> int:
-    """``pilotdyn model``: the whole pilot built, placed in the cockpit, written as SUBJECT.toml.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn model``: the whole pilot built, placed in the cockpit, written as SUBJECT.toml."""
     from ..io.files import atomic_paths, check_outputs
     from ..io.opensim import write_osim
     from ..model.cockpit_full import FullCockpit, load_cockpit
@@ -1070,19 +981,9 @@ def cmd_model(args) -> int:
     return 0
 
 
+@_command
 def cmd_import(args) -> int:
-    """``pilotdyn import``: measured recordings (Xsens exports, cockpit CSV) to an experiment file (docs/import.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn import``: measured recordings (Xsens exports, cockpit CSV) to an experiment file (docs/import.md)."""
     from ..io.files import atomic_paths, check_outputs, write_json
     from ..io.hdf5 import write_experiment
     from ..io.importer import import_with_report, metadata_inputs
@@ -1110,19 +1011,9 @@ def cmd_import(args) -> int:
     return 0
 
 
+@_command
 def cmd_export_measured(args) -> int:
-    """``pilotdyn export-measured``: a simulated experiment written as a rig records it (docs/measured.md).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The options of :func:`pilotdyn.cli.parser.build_parser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
+    """``pilotdyn export-measured``: a simulated experiment written as a rig records it (docs/measured.md)."""
     from pathlib import Path
 
     from ..io.hdf5 import read_experiment

@@ -239,6 +239,26 @@ def read_cockpit_csv(path, columns) -> tuple[np.ndarray, dict, np.ndarray]:
     path = Path(path)
     where = f"CSV file '{path}'"
     text = read_text(path, where, MeasuredDataError, encoding="utf-8-sig")
+    header_no, names, rows, row_no = _csv_rows(text, where)
+    parsed = {}
+    for j, raw in enumerate(names):
+        m = _COLUMN.match(raw)
+        parsed[(m.group("name") if m else raw.strip()).strip()] = (j, m.group("unit").strip() if m else None)
+    values = {}
+    for name, quantity in {"time": "time", **columns}.items():
+        j, scale = _csv_column(parsed, name, quantity, header_no, where)
+        values[name] = _csv_numbers(rows, row_no, j, name, where) * scale
+    time = values.pop("time")
+    bad = ~np.isfinite(time)
+    if bad.any():
+        raise MeasuredDataError(f"{where} line {row_no[int(np.argmax(bad))]}: the time is missing.")
+    return time, values, np.asarray(row_no)
+
+
+def _csv_rows(text: str, where: str):
+    """The header's line number and column names, the data rows (lists of fields) and their
+    line numbers; comments (``#``) and blank lines skipped, the separator (tab, ``;``,
+    ``,``, else blanks) found on the header, one trailing empty field dropped."""
     header_no, names, sep, rows, row_no = None, None, None, [], []
     for no, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
@@ -264,44 +284,44 @@ def read_cockpit_csv(path, columns) -> tuple[np.ndarray, dict, np.ndarray]:
         raise MeasuredDataError(f"{where} is empty: line 1 should hold the column names.")
     if not rows:
         raise MeasuredDataError(f"{where} has no data rows after its column names on line {header_no}.")
-    parsed = {}
-    for j, raw in enumerate(names):
-        m = _COLUMN.match(raw)
-        parsed[(m.group("name") if m else raw.strip()).strip()] = (j, m.group("unit").strip() if m else None)
-    wanted = {"time": "time", **columns}
-    values = {}
-    for name, quantity in wanted.items():
-        if name not in parsed:
-            raise MeasuredDataError(f"{where} has no column {name!r} in its column names "
-                                    f"(line {header_no}).")
-        j, unit = parsed[name]
-        if unit is None:
-            example = {"time": "s", "acceleration": "m/s^2", "angle": "rad"}[quantity]
-            raise MeasuredDataError(f"{where} line {header_no}: column {name} has no unit; "
-                                    f"write it as '{name} [{example}]'.")
-        scale = _UNITS[quantity].get(unit)
-        if scale is None:
-            raise MeasuredDataError(f"{where} line {header_no}: column {name} has unit {unit!r}, "
-                                    f"expected one of {', '.join(_UNITS[quantity])}.")
-        col = np.empty(len(rows))
-        for i, r in enumerate(rows):
-            f = r[j]
-            if f == "" or f.lower() == "nan":
-                col[i] = np.nan
-                continue
-            try:
-                if "_" in f:
-                    raise ValueError
-                col[i] = float(f)
-            except ValueError:
-                raise MeasuredDataError(f"{where} line {row_no[i]}, column {name}: {f!r} is not a "
-                                        f"number.") from None
-        values[name] = col * scale
-    time = values.pop("time")
-    bad = ~np.isfinite(time)
-    if bad.any():
-        raise MeasuredDataError(f"{where} line {row_no[int(np.argmax(bad))]}: the time is missing.")
-    return time, values, np.asarray(row_no)
+    return header_no, names, rows, row_no
+
+
+def _csv_column(parsed: dict, name: str, quantity: str, header_no: int, where: str) -> tuple[int, float]:
+    """The index of column ``name`` and the factor of its unit to SI (``parsed``: name ->
+    (index, unit or None)); an absent column, unit or a unit not of ``quantity`` is an error."""
+    if name not in parsed:
+        raise MeasuredDataError(f"{where} has no column {name!r} in its column names "
+                                f"(line {header_no}).")
+    j, unit = parsed[name]
+    if unit is None:
+        example = {"time": "s", "acceleration": "m/s^2", "angle": "rad"}[quantity]
+        raise MeasuredDataError(f"{where} line {header_no}: column {name} has no unit; "
+                                f"write it as '{name} [{example}]'.")
+    scale = _UNITS[quantity].get(unit)
+    if scale is None:
+        raise MeasuredDataError(f"{where} line {header_no}: column {name} has unit {unit!r}, "
+                                f"expected one of {', '.join(_UNITS[quantity])}.")
+    return j, scale
+
+
+def _csv_numbers(rows: list, row_no: list, j: int, name: str, where: str) -> np.ndarray:
+    """Field ``j`` of every row as a number (empty or ``NaN``: NaN); text is an error naming
+    the line and the column."""
+    col = np.empty(len(rows))
+    for i, r in enumerate(rows):
+        f = r[j]
+        if f == "" or f.lower() == "nan":
+            col[i] = np.nan
+            continue
+        try:
+            if "_" in f:
+                raise ValueError
+            col[i] = float(f)
+        except ValueError:
+            raise MeasuredDataError(f"{where} line {row_no[i]}, column {name}: {f!r} is not a "
+                                    f"number.") from None
+    return col
 
 
 # ------------------------------------------------------------------------ devices and gaps

@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import short
+from conftest import postures, short
 
 from pilotdyn.cli import main
 from pilotdyn.estimation.body_uncertainty import BODY_QUANTITIES, perturbed_mechanism
@@ -126,14 +126,8 @@ def test_power_balance_with_the_inertia_estimated_beats_the_nominal_body():
 def test_records_with_the_inertia_estimated_beat_the_nominal_body():
     """Four postures with the same perturbed body (exact motion, 5 s each): the stack with the
     inertial factors estimated has every k and r within 15 % and half the nominal mean error (nominal: up to 60 %), covered."""
-    base = short("table12-xyz", duration=5.0)
-    c0 = base.model.cockpit.collective
-    h = np.asarray(c0.hinge, dtype=float)
-    variants = [{}, {"elevation": np.deg2rad(50.0)}, {"hinge": h + [0, 0, 0.06]}, {"hinge": h + [-0.06, 0, 0]}]
     mechs, motions = [], []
-    for i, v in enumerate(variants):
-        s = replace(base, model=replace(base.model, cockpit=replace(base.model.cockpit, collective=replace(c0, **v))))
-        s = _perturbed(s.with_test(excitation=replace(s.test.excitation, seed=10 + i)))
+    for s in map(_perturbed, postures("table12-xyz", duration=5.0)):
         exp = run_scenario(s, progress=False)
         mechs.append(s.model.build_mechanism())
         motions.append(motion_from_truth(exp))

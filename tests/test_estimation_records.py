@@ -1,11 +1,10 @@
 """One law from several records (issue 15, item 4): k and r shared, each record's preload its own."""
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import mechanism_of, short
+from conftest import mechanism_of, postures
 
 from pilotdyn.cli import main
 from pilotdyn.estimation.reconstruction import motion_from_truth
@@ -15,19 +14,10 @@ from pilotdyn.model.dynamics import gravity_vector
 from pilotdyn.simulation.run import run_scenario
 
 
-def _postures(name="table12-xyz", duration=6.0):
-    s = short(name, duration=duration)
-    c0 = s.model.cockpit.collective
-    h = np.asarray(c0.hinge, dtype=float)
-    variants = [{}, {"elevation": np.deg2rad(50.0)}, {"hinge": h + [0, 0, 0.06]}, {"hinge": h + [-0.06, 0, 0]}]
-    return [replace(s, model=replace(s.model, cockpit=replace(s.model.cockpit, collective=replace(c0, **v))))
-            .with_test(excitation=replace(s.test.excitation, seed=10 + i)) for i, v in enumerate(variants)]
-
-
 @pytest.fixture(scope="module")
 def four_records():
     out = []
-    for s in _postures():
+    for s in postures():
         out.append((s, run_scenario(s, progress=False), mechanism_of(s)))
     return out
 

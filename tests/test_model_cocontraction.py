@@ -62,11 +62,11 @@ def test_a_cocontraction_unlike_the_minimum_norm_preload_is_flagged_on_the_stack
 
     from pilotdyn.estimation.records import identify_records
     sys.path.insert(0, str(Path(__file__).parent))
-    from test_estimation_records import _postures
+    from conftest import postures
 
     from test_estimation_records import noisy_motions
 
-    scs = [s.with_test(cocontraction=np.array([3, -2, 2, 1.5, 1, -1.0])) for s in _postures()]
+    scs = [s.with_test(cocontraction=np.array([3, -2, 2, 1.5, 1, -1.0])) for s in postures()]
     recs = [(s, run_scenario(s, progress=False), s.model.build_mechanism()) for s in scs]
     motions, seats = noisy_motions(recs)                    # low noise on every channel
     res = identify_records([m for *_, m in recs], motions, "lvo-bias", gravity_vector(True), seat_positions=seats)

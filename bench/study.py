@@ -113,9 +113,12 @@ def one_case(runs: int) -> dict:
         point = [r for r in st.study_cases(st.parse_study(text, "bench.toml"))
                  if r["values"]["subject.height"] == HEIGHTS[0]]
 
+        # (a tree older than run_cases, to compare: the rows one after the other)
+        run_cases = getattr(st, "run_cases", None) or (lambda rows: [st.run_case(r) for r in rows])
+
         def task():
             st._CACHE.clear()
-            out = st.run_cases(point)
+            out = run_cases(point)
             assert all(o["status"] == "ok" for o in out), [o["reason"] for o in out if o["status"] != "ok"]
             return out
 
@@ -167,6 +170,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", default="1,2",
                     help="worker counts to run the study with, comma-separated (default 1,2: the scaling)")
     ap.add_argument("--no-stages", action="store_true", help="skip part 1 (the stages of one case)")
+    ap.add_argument("--no-study", action="store_true", help="skip part 2 (the study on the workers)")
     ap.add_argument("--write", action="store_true", help=f"rewrite '{SECTION}' in {DOC}")
     args = ap.parse_args(argv)
     try:
@@ -178,8 +182,10 @@ def main(argv=None) -> int:
     load0 = _load()
     one = None if args.no_stages else one_case(args.runs)
     text, n = study_file(args.cases)
-    with tempfile.TemporaryDirectory() as tmp:
-        runs = [run_study(text, w, Path(tmp)) for w in worker_counts]
+    runs = []
+    if not args.no_study:
+        with tempfile.TemporaryDirectory() as tmp:
+            runs = [run_study(text, w, Path(tmp)) for w in worker_counts]
     lines = [SECTION, ""]
     if one is not None:
         lines += [f"Part 1: one case, single-threaded (BLAS limited to 1 thread), `table6` (30 s at 200 Hz), median "
@@ -188,10 +194,11 @@ def main(argv=None) -> int:
         lines += [f"| {k} | {one['wall'][k]:.3f} | {one['cpu'][k]:.3f} |" for k in one["wall"]]
         lines += ["", f"Closure violation of the simulated truth: {max(one['closure']):.1e}; noise-free "
                   f"reconstruction against the truth: {one['reconstruction_error']:.1e} rad.", ""]
-    lines += [f"Part 2: a study of {n} cases (`table6`, 30 s records; grid noise.level low/high x subject.height "
+    if runs:
+        lines += [f"Part 2: a study of {n} cases (`table6`, 30 s records; grid noise.level low/high x subject.height "
               f"{HEIGHTS[0]}..{HEIGHTS[-1]} m x motion direct/kinematic, {n // 20} seeds: {len(HEIGHTS)} exact "
               "simulations), `pilotdyn study --workers N` in a fresh process (cluster start included); CPU per "
-              "case is the sum of the cases' `cpu_time` (worker CPU) over the cases:", "",
+              "case is the sum of the cases' `cpu_time` (CPU of the thread that ran each) over the cases:", "",
               "| workers | wall time (s) | cases ok | CPU per case (s) | median case wall (s, on its worker) | "
               "load before | load after |", "|---|---|---|---|---|---|---|"]
     lines += [f"| {r['workers']} | {r['wall']:.1f} | {r['ok']} of {r['cases']} | {r['cpu_per_case']:.3f} | "

@@ -614,13 +614,14 @@ def run_case(row: dict) -> dict:
         by dotted key, per parameter ``LABEL`` (value), ``LABEL.stderr``, ``LABEL.imposed``,
         ``LABEL.error_percent`` and ``LABEL.flags``, ``flags`` (all of them, ``label:flag``),
         ``damping_power.error_percent``, ``condition_number``, ``residual_rms``,
-        ``wall_time`` (s), ``cpu_time`` (s, of the worker process during the case: what the
-        case cost, whatever else runs on the machine), ``status`` (``ok`` or ``failed``), ``reason`` (one line, empty when
+        ``wall_time`` (s), ``cpu_time`` (s, CPU time of the thread that ran the case, BLAS
+        being single-threaded: what the case cost, whatever else runs on the machine; a Dask
+        worker's own threads are not in it), ``status`` (``ok`` or ``failed``), ``reason`` (one line, empty when
         ok) and ``worker`` (host:pid).
     """
     from threadpoolctl import threadpool_limits
 
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), time.thread_time()
     out = {k: row[k] for k in ("case_id", "case", "point", "draw", "seed", "motion", "preload", "weights")}
     out["route"] = MOTIONS[row["motion"]]
     for k, v in row["values"].items():
@@ -634,7 +635,7 @@ def run_case(row: dict) -> dict:
         kind = "" if isinstance(exc, PilotdynError) else f"{type(exc).__name__}: "
         out["status"], out["reason"] = "failed", (kind + message)[:300]
     out["wall_time"] = time.perf_counter() - t0
-    out["cpu_time"] = time.process_time() - c0
+    out["cpu_time"] = time.thread_time() - c0
     out["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return out
 
@@ -887,6 +888,7 @@ def _run_on_dask(study, tasks, parts: Path, workers, scheduler, progress, batch,
                  flush_seconds: float = 5.0, worker_timeout: float = 60.0) -> tuple[int, int]:
     import logging
 
+    import dask
     from distributed import Client, LocalCluster, as_completed
 
     from ..progress import progress_bar
@@ -912,8 +914,15 @@ def _run_on_dask(study, tasks, parts: Path, workers, scheduler, progress, batch,
             n = workers or len(os.sched_getaffinity(0))
             if n < 1:
                 raise StudyError(f"--workers must be at least 1, got {n}")
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR, env=single)
+            # the nanny's default MALLOC_TRIM_THRESHOLD_=65536 fixes glibc's mmap threshold, so every
+            # array above 128 kB (a 30 s channel is 144 kB) is mapped and unmapped again: 0.12 s of
+            # page faults per case (0.39 against 0.28 s CPU, measured in one process with and
+            # without it); the workers are spawned without it
+            environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+                       if k != "MALLOC_TRIM_THRESHOLD_"}
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                       silence_logs=logging.ERROR, env=single)
             client = Client(cluster)
     except PilotdynError:
         raise

@@ -568,7 +568,13 @@ def _identify(row: dict) -> dict:
                  for i, text in enumerate(row["records"])]
         mechs = [p[0] for p in parts]
         g = parts[0][2].gravity
-        ident = identify_records(mechs, [p[3] for p in parts], row["law"], g)
+        # as identify A.h5 B.h5 ...: the measured seat positions drive the instruments; the exact
+        # motion (route truth) with the second-order impedance fit (the first order's own model
+        # error, 0.4 % per record, is what would be left), the measured routes with the first
+        seats = [p[2].seat_position for p in parts] if all(
+            p[3].time.size == p[2].time.size for p in parts) else None
+        ident = identify_records(mechs, [p[3] for p in parts], row["law"], g, seat_positions=seats,
+                                 impedance_order="second" if row["motion"] == "truth" else "first")
         result = ident.to_dict(imposed=[p[1].truth.law for p in parts], mechanisms=mechs, gravity=g)
         out = {"condition_number": result["condition_number"], "reduced_chi2": result["reduced_chi2"],
                "records_consistent": result["records_consistent"], "records": len(parts)}

@@ -313,55 +313,75 @@ def read_experiment(path):
     except OSError:
         raise ExperimentFileError(f"{path}: not an HDF5 file") from None
     with f:
-        notes = []
-        fmt = f.attrs.get("format")
-        interchange = fmt is None
-        if interchange:
-            notes.append(f"{path}: no 'format' attribute: read as an interchange file "
-                         "(docs/experiment-file.md, 'Interchange files')")
-        elif fmt != FORMAT:
-            raise ExperimentFileError(f"{path}: attribute 'format' is {fmt!r}, not {FORMAT!r}; "
-                                      "a file of another tool must omit it (an interchange file)")
-        missing = _missing_items(f, interchange)
-        if missing:
-            kind = "interchange file" if interchange else "pilotdyn experiment file"
-            raise ExperimentFileError(_missing_message(path, kind, missing))
-        time = _dataset(f, path, "time", (), None)
+        interchange, notes = _layout(f, path)
+        time = _checked_time(f, path)
         n = time.shape[0]
-        if n < 10:
-            raise ExperimentFileError(f"{path}: channel 'time' has {n} samples, at least 10 needed")
-        dt = np.diff(time)
-        if np.any(dt <= 0):
-            raise ExperimentFileError(f"{path}: channel 'time' is not strictly increasing "
-                                      f"(sample {int(np.argmax(dt <= 0)) + 1})")
-        if np.max(np.abs(dt - dt.mean())) > 1e-6 * dt.mean():
-            raise ExperimentFileError(f"{path}: channel 'time' is not uniformly sampled")
         seat_pos = _dataset(f, path, "seat/position", (3,), n)
         seat_acc = _dataset(f, path, "seat/acceleration", (3,), n)
         coll = _dataset(f, path, "collective/angle", (), n)
-        imus, mounts = {}, []
-        for name in IMU_NAMES:
-            chans = {}
-            for channel in IMU_CHANNELS:
-                tail = (4,) if channel == "orientation" else (3,)
-                chans[channel] = _dataset(f, path, f"imu/{name}/{channel}", tail, n)
-            norm = np.linalg.norm(chans["orientation"], axis=1)
-            if np.max(np.abs(norm - 1.0)) > 1e-6:
-                raise ExperimentFileError(f"{path}: channel 'imu/{name}/orientation' holds "
-                                          f"non-unit quaternions (sample {int(np.argmax(np.abs(norm - 1)))})")
-            imus[name] = ImuChannels(**chans)
-            mount = _mount(f, path, name)
-            if mount is not None:
-                mounts.append(mount)
+        imus, mounts = _imu_records(f, path, n)
         truth = _truth(f, path, n, interchange, notes)
         gravity = _gravity_attribute(f, path)  # never the truth's: it must not change an estimate
         scenario = f.attrs.get("scenario", "")
         source = f.attrs.get("source", "interchange" if interchange else "")
         return Experiment(time=time, seat_position=seat_pos, seat_acceleration=seat_acc,
-                          collective_angle=coll, imus=imus, mounts=tuple(mounts),
+                          collective_angle=coll, imus=imus, mounts=mounts,
                           source=str(source), scenario=str(scenario), truth=truth,
                           noise=_noise_record(f, path), gravity=gravity, notes=tuple(notes),
                           alignment=_alignment_record(f, path))
+
+
+def _layout(f, path: Path) -> tuple[bool, list]:
+    """Whether the open file is an interchange file (no ``format`` attribute), and the notes
+    saying so; an error for another format or for any required item missing (all named)."""
+    notes = []
+    fmt = f.attrs.get("format")
+    interchange = fmt is None
+    if interchange:
+        notes.append(f"{path}: no 'format' attribute: read as an interchange file "
+                     "(docs/experiment-file.md, 'Interchange files')")
+    elif fmt != FORMAT:
+        raise ExperimentFileError(f"{path}: attribute 'format' is {fmt!r}, not {FORMAT!r}; "
+                                  "a file of another tool must omit it (an interchange file)")
+    missing = _missing_items(f, interchange)
+    if missing:
+        kind = "interchange file" if interchange else "pilotdyn experiment file"
+        raise ExperimentFileError(_missing_message(path, kind, missing))
+    return interchange, notes
+
+
+def _checked_time(f, path: Path) -> np.ndarray:
+    """The ``time`` channel (s): at least 10 samples, strictly increasing, uniform to 1e-6."""
+    time = _dataset(f, path, "time", (), None)
+    n = time.shape[0]
+    if n < 10:
+        raise ExperimentFileError(f"{path}: channel 'time' has {n} samples, at least 10 needed")
+    dt = np.diff(time)
+    if np.any(dt <= 0):
+        raise ExperimentFileError(f"{path}: channel 'time' is not strictly increasing "
+                                  f"(sample {int(np.argmax(dt <= 0)) + 1})")
+    if np.max(np.abs(dt - dt.mean())) > 1e-6 * dt.mean():
+        raise ExperimentFileError(f"{path}: channel 'time' is not uniformly sampled")
+    return time
+
+
+def _imu_records(f, path: Path, n: int) -> tuple[dict, tuple]:
+    """Each IMU's channels (``n`` samples, unit quaternions) and the mountings the file gives."""
+    imus, mounts = {}, []
+    for name in IMU_NAMES:
+        chans = {}
+        for channel in IMU_CHANNELS:
+            tail = (4,) if channel == "orientation" else (3,)
+            chans[channel] = _dataset(f, path, f"imu/{name}/{channel}", tail, n)
+        norm = np.linalg.norm(chans["orientation"], axis=1)
+        if np.max(np.abs(norm - 1.0)) > 1e-6:
+            raise ExperimentFileError(f"{path}: channel 'imu/{name}/orientation' holds "
+                                      f"non-unit quaternions (sample {int(np.argmax(np.abs(norm - 1)))})")
+        imus[name] = ImuChannels(**chans)
+        mount = _mount(f, path, name)
+        if mount is not None:
+            mounts.append(mount)
+    return imus, tuple(mounts)
 
 
 # ------------------------------------------------------------------------ MOTION.h5

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from pilotdyn.cli import main
 from pilotdyn.progress import progress_bar
 
 Z95 = 1.96
+IMPEDANCE_LABELS = ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]", "collective k", "collective r")
 
 
 def mounting_scores(truth, report):
@@ -48,26 +50,45 @@ def law_scores(result):
                      "flagged": bool(p["flags"]), "covered": abs(p["value"] - true) <= Z95 * p["stderr"],
                      # the fit's own part alone (what identify reported before the alignment propagation)
                      "covered_fit": abs(p["value"] - true) <= Z95 * p.get("stderr_fit", p["stderr"]),
-                     "covered_fit_alignment": abs(p["value"] - true) <= Z95 * np.hypot(
-                         p.get("stderr_fit", p["stderr"]), p.get("stderr_alignment", 0.0)),
+                     "covered_fit_alignment": bool(abs(p["value"] - true) <= Z95 * np.hypot(
+                         p.get("stderr_fit", p["stderr"]), p.get("stderr_alignment", 0.0))),
                      "z": abs(p["value"] - true) / p["stderr"] if p["stderr"] > 0 else float("inf"),
                      "alignment_share": (p["stderr_alignment"] ** 2 / p["stderr"] ** 2
                                          if "stderr_alignment" in p and p["stderr"] > 0 else 0.0),
-                     "alignment_dominated": "alignment_dominated" in p["flags"]})
+                     "alignment_dominated": "alignment_dominated" in p["flags"],
+                     # before the chain bootstrap (fit + alignment + noise), and the bias-corrected value
+                     "covered_before_chain": bool(abs(p["value"] - true) <= Z95 * np.sqrt(
+                         p.get("stderr_fit", p["stderr"]) ** 2 + p.get("stderr_alignment", 0.0) ** 2
+                         + p.get("stderr_noise", 0.0) ** 2)),
+                     "error_corrected_percent": (100.0 * (p["bias_corrected"] - true) / abs(true)
+                                                 if "bias_corrected" in p else None),
+                     "covered_corrected": (bool(abs(p["bias_corrected"] - true) <= Z95 * p["stderr"])
+                                           if "bias_corrected" in p else None),
+                     "chain_biased": "chain_biased" in p["flags"]})
     return rows
 
 
 def impedance_scores(imp, exact):
     out = {}
+    corr = imp.get("bias_corrected")
     for key in ("stiffness", "damping"):
         v, se, t = (np.asarray(x) for x in (imp[key], imp[f"{key}_stderr"], exact[key]))
+        c = np.asarray(corr[key]) if corr else None
         for i, j in ((0, 0), (0, 1), (1, 1)):
-            out[f"{'K' if key == 'stiffness' else 'R'}[{i}{j}]"] = {"error_percent": float(100 * (v[i, j] - t[i, j]) / abs(t[i, j])),
-                                               "covered": bool(abs(v[i, j] - t[i, j]) <= Z95 * se[i, j])}
+            e = {"error_percent": float(100 * (v[i, j] - t[i, j]) / abs(t[i, j])),
+                 "covered": bool(abs(v[i, j] - t[i, j]) <= Z95 * se[i, j])}
+            if c is not None:
+                e["error_corrected_percent"] = float(100 * (c[i, j] - t[i, j]) / abs(t[i, j]))
+                e["covered_corrected"] = bool(abs(c[i, j] - t[i, j]) <= Z95 * se[i, j])
+            out[f"{'K' if key == 'stiffness' else 'R'}[{i}{j}]"] = e
     for key in ("stiffness", "damping"):
         v, se, t = imp["collective"][key], imp["collective"][f"{key}_stderr"], exact["collective"][key]
-        out[f"collective {key}"] = {"error_percent": float(100 * (v - t) / abs(t)),
-                                    "covered": bool(abs(v - t) <= Z95 * se)}
+        e = {"error_percent": float(100 * (v - t) / abs(t)), "covered": bool(abs(v - t) <= Z95 * se)}
+        if corr:
+            c = corr["collective"][key]
+            e["error_corrected_percent"] = float(100 * (c - t) / abs(t))
+            e["covered_corrected"] = bool(abs(c - t) <= Z95 * se)
+        out[f"collective {key}"] = e
     return out
 
 
@@ -105,10 +126,23 @@ def run(seeds, folder: Path, motions):
             out = d / f"R-{motion}.json"
             if not out.exists():
                 extra = [] if motion == "plain" else ["--motion", motion]
+                cpu = time.process_time()
                 main(["identify", str(m), "--law", "lvi-bias", *extra, "-o", str(out)])
+                (d / f"R-{motion}.cpu").write_text(f"{time.process_time() - cpu:.1f}\n")
             res = json.loads(out.read_text())
             law = law_scores_with_truth(res, json.loads(exact.read_text()))
-            rec["routes"][motion] = {"law": law, "impedance": impedance_scores(res["impedance"], truth_imp)}
+            cpu_file = d / f"R-{motion}.cpu"
+            boot = res.get("chain_bootstrap") or {}
+            rec["routes"][motion] = {"law": law, "impedance": impedance_scores(res["impedance"], truth_imp),
+                                     "identify_cpu_s": float(cpu_file.read_text()) if cpu_file.exists() else None,
+                                     "bootstrap_impedance_bias_percent": [
+                                         100 * b["bias"] / abs(b["simulated"]) for b in
+                                         (res["impedance"].get("chain_bootstrap") and [
+                                             {"bias": bb, "simulated": ss} for bb, ss in zip(
+                                                 res["impedance"]["chain_bootstrap"]["bias"],
+                                                 res["impedance"]["chain_bootstrap"]["simulated"])] or [])],
+                                     "bootstrap_clock_errors_ms": [1e3 * e for e in
+                                                                   (boot.get("clock_offset") or {}).get("errors_s", [])]}
             bar.update(1)
         records.append(rec)
     bar.close()
@@ -145,13 +179,20 @@ def summarise(records, motions):
         lines.append("Plain command `pilotdyn identify M.h5 --law lvi-bias -o R.json`:" if motion == "plain"
                      else f"Route `--motion {motion}`:")
         lines.append("")
-        lines.append("| impedance entry | mean error | mean abs error | 95 % interval covers |")
-        lines.append("|---|---|---|---|")
+        lines.append("| impedance entry | mean error (± its standard error over seeds) | mean abs error "
+                     "| 95 % interval covers | bias-corrected: mean error | mean abs error | covers |")
+        lines.append("|---|---|---|---|---|---|---|")
         keys = list(records[0]["routes"][motion]["impedance"])
         for k in keys:
             e = np.array([r["routes"][motion]["impedance"][k]["error_percent"] for r in records])
             c = np.array([r["routes"][motion]["impedance"][k]["covered"] for r in records])
-            lines.append(f"| {k} | {e.mean():+.1f} % | {np.abs(e).mean():.1f} % | {c.mean() * 100:.0f} % |")
+            ec = np.array([r["routes"][motion]["impedance"][k].get("error_corrected_percent", np.nan)
+                           for r in records], dtype=float)
+            cc = np.array([r["routes"][motion]["impedance"][k].get("covered_corrected", np.nan)
+                           for r in records], dtype=float)
+            sem = e.std(ddof=1) / np.sqrt(e.size) if e.size > 1 else float("nan")
+            lines.append(f"| {k} | {e.mean():+.1f} % (± {sem:.1f} %) | {np.abs(e).mean():.1f} % | {c.mean() * 100:.0f} % "
+                         f"| {ec.mean():+.1f} % | {np.abs(ec).mean():.1f} % | {np.mean(cc) * 100:.0f} % |")
         law = [p for r in records for p in r["routes"][motion]["law"]]
         within = np.array([p["within"] for p in law])
         ok = np.array([p["within"] or p["flagged"] for p in law])
@@ -167,11 +208,43 @@ def summarise(records, motions):
                      f"{within.mean() * 100:.0f} %, within or flagged {ok.mean() * 100:.0f} %, 95 % interval "
                      f"covers the truth {cov.mean() * 100:.0f} % (target 90 %); largest error "
                      f"{worst['error_percent']:+.0f} % ({worst['label']}).")
+        before = np.array([p.get("covered_before_chain", p["covered"]) for p in law])
         lines.append(f"Standard errors: the fit's part alone covers {cov_fit.mean() * 100:.0f} %, fit + alignment "
-                     f"{cov_fa.mean() * 100:.0f} %, fit + alignment + sensor noise (the total) {cov.mean() * 100:.0f} %; the alignment's share of the variance is {np.median(share) * 100:.0f} % "
+                     f"{cov_fa.mean() * 100:.0f} %, fit + alignment + sensor noise {before.mean() * 100:.0f} %, "
+                     f"the total (with the chain bootstrap) {cov.mean() * 100:.0f} %; the alignment's share of the variance is {np.median(share) * 100:.0f} % "
                      f"(median; {dom.mean() * 100:.0f} % of the pairs alignment-dominated); |error| / stderr: median "
                      f"{np.median(z):.1f}, 90th percentile {np.percentile(z, 90):.1f} (the factor by which the total "
                      f"standard errors would have to grow for 90 % coverage: {np.percentile(z, 90) / Z95:.1f}).")
+        before = np.array([p.get("covered_before_chain", p["covered"]) for p in law])
+        ecor = np.array([p["error_corrected_percent"] if p.get("error_corrected_percent") is not None else np.nan
+                         for p in law], dtype=float)
+        if np.isfinite(ecor).any():
+            ccor = np.array([bool(p.get("covered_corrected")) for p in law])
+            bound = np.array([10.0 if p["label"].endswith(" k") else 25.0 for p in law])
+            wcor = np.abs(ecor) <= bound
+            biased = np.array([p.get("chain_biased", False) for p in law])
+            miss = ~np.array([p["covered"] for p in law])
+            lines.append(f"Chain bootstrap: before it (fit + alignment + noise) the intervals covered "
+                         f"{before.mean() * 100:.0f} %, with it {cov.mean() * 100:.0f} %; bias-corrected values "
+                         f"within 10 % / 25 % {wcor.mean() * 100:.0f} %, their intervals cover "
+                         f"{ccor.mean() * 100:.0f} %; median |error| of the bias-corrected values "
+                         f"{np.median(np.abs(ecor)):.0f} % (uncorrected {np.median(np.abs([p['error_percent'] for p in law])):.0f} %); "
+                         f"flagged chain_biased {biased.mean() * 100:.0f} %; misses not flagged chain_biased "
+                         f"{np.sum(miss & ~biased)} of {np.sum(miss)}.")
+        cpu = [r["routes"][motion].get("identify_cpu_s") for r in records]
+        cpu = [c for c in cpu if c is not None]
+        if cpu:
+            lines.append(f"identify CPU time (this process): median {np.median(cpu):.0f} s per record.")
+        ib = [r["routes"][motion].get("bootstrap_impedance_bias_percent") for r in records]
+        ib = np.array([b for b in ib if b])
+        if ib.size:
+            lines.append("The chain's own impedance bias (bootstrap draws of every seed, mean over seeds, % of the "
+                         "simulated value): " + ", ".join(f"{k} {m:+.1f} % (± {sd:.1f} %)" for k, m, sd in zip(
+                             IMPEDANCE_LABELS, ib.mean(axis=0), ib.std(axis=0, ddof=1) / np.sqrt(len(ib)))) + ".")
+        bc = np.array([e for r in records for e in r["routes"][motion].get("bootstrap_clock_errors_ms", [])])
+        if bc.size:
+            lines.append(f"Clock offset errors of the import in the bootstrap draws: mean {bc.mean():+.2f} ms, "
+                         f"SD {bc.std(ddof=1):.2f} ms ({bc.size} draws).")
     return "\n".join(lines) + "\n"
 
 

@@ -19,17 +19,16 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from pilotdyn.estimation.identification import identify_power_balance
-from pilotdyn.estimation.reconstruction import reconstruct
 from pilotdyn.estimation.smoother import gyro_motion
 from pilotdyn.io.scenario import load_preset
-from pilotdyn.model.sensors import ImuChannels, ImuMount
 from pilotdyn.progress import progress_bar
 from pilotdyn.simulation.run import run_scenario
+from pilotdyn.studies.sensor_requirements import corrupt, parameter_errors
 
-DEG = np.pi / 180.0
+# the corruption and the kinematic route: pilotdyn.studies.sensor_requirements (what pilotdyn
+# design reports); here on longer records, more seeds, and the excitation amplitude
 FAMILIES = {  # name: (levels, unit, route)
     "gyroscope noise": ([0.0003, 0.001, 0.003, 0.01, 0.03, 0.1], "deg/s/sqrt(Hz)", "kinematic"),
     "accelerometer noise": ([0.00002, 0.0002, 0.002, 0.02], "m/s^2/sqrt(Hz)", "kinematic"),
@@ -39,45 +38,13 @@ FAMILIES = {  # name: (levels, unit, route)
 AMPLITUDES = [0.5, 1.0, 2.0, 4.0]   # m/s^2 RMS seat acceleration, at 0.01 deg RMS orientation error
 
 
-def corrupt(exp, family, level, rng):
-    rate = exp.sample_rate
-    imus, mounts = dict(exp.imus), exp.mounts
-    if family == "gyroscope noise":
-        sigma = level * DEG * np.sqrt(rate / 2.0)
-        imus = {k: replace(c, angular_velocity=c.angular_velocity + rng.normal(0, sigma, c.angular_velocity.shape))
-                for k, c in imus.items()}
-    elif family == "accelerometer noise":
-        sigma = level * np.sqrt(rate / 2.0)
-        imus = {k: replace(c, specific_force=c.specific_force + rng.normal(0, sigma, c.specific_force.shape))
-                for k, c in imus.items()}
-    elif family == "mounting error":
-        def off(m):
-            axis = rng.normal(size=3)
-            err = Rotation.from_rotvec(axis / np.linalg.norm(axis) * level * DEG)
-            return ImuMount(m.name, m.segment, m.offset, (Rotation.from_rotvec(m.rotation) * err).as_rotvec())
-        mounts = tuple(off(m) for m in mounts)
-    elif family == "orientation error":
-        def noisy(c):
-            rot = Rotation.from_quat(c.orientation[:, [1, 2, 3, 0]])
-            e = Rotation.from_rotvec(rng.normal(0, level * DEG / np.sqrt(3), (len(rot), 3)))
-            q = (rot * e).as_quat()[:, [3, 0, 1, 2]]
-            return ImuChannels(c.position, q, c.specific_force, c.angular_velocity)
-        imus = {k: noisy(c) for k, c in imus.items()}
-    return replace(exp, imus=imus, mounts=mounts)
-
-
 def errors(scenario, exp, route, g):
-    # a fresh mechanism per run: add_imu_frames reuses a frame of the same name, so a mechanism
-    # shared across runs would keep the first run's mounting (the mounting family saw no error)
-    mech = scenario.model.build_mechanism()
     if route == "gyro":
-        motion = gyro_motion(mech, exp)
-    else:
-        from pilotdyn.estimation.reconstruction import ReconstructionWeights
-
-        motion = reconstruct(mech, exp, ReconstructionWeights(position=1e-6), gravity=g)
-    res = identify_power_balance(mech, motion, "lvi-bias", g).to_dict(exp.truth.law)
-    return {f"{p['joint']} {p['name']}": p["error_percent"] for p in res["parameters"] if p["name"] in ("k", "r")}
+        # a fresh mechanism per run (add_imu_frames reuses a frame of the same name)
+        mech = scenario.model.build_mechanism()
+        res = identify_power_balance(mech, gyro_motion(mech, exp), "lvi-bias", g).to_dict(exp.truth.law)
+        return {f"{p['joint']} {p['name']}": p["error_percent"] for p in res["parameters"] if p["name"] in ("k", "r")}
+    return parameter_errors(scenario, exp, "lvi-bias", g)
 
 
 def run(duration, seeds):

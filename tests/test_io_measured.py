@@ -166,7 +166,8 @@ def test_alignment_uncertainty_reaches_the_standard_errors(short_set, tmp_path):
     assert np.allclose(shifted.collective_angle[:-5], back.collective_angle[1:-4])   # one 100 Hz sample
     # the plain command propagates them: stderr = hypot(fit, alignment), intervals widen
     res = tmp_path / "R.json"
-    assert main(["identify", str(h5), "--law", "lvi-bias", "--noise-draws", "3", "-o", str(res)]) == 0
+    assert main(["identify", str(h5), "--law", "lvi-bias", "--noise-draws", "3", "--bootstrap", "0",
+                 "-o", str(res)]) == 0
     r = json.loads(res.read_text())
     assert len(r["alignment_uncertainty"]["inputs"]) == 13 and r["noise_uncertainty"]["draws"] == 3
     for p in r["parameters"]:
@@ -180,8 +181,47 @@ def test_alignment_uncertainty_reaches_the_standard_errors(short_set, tmp_path):
     # both off: the fit's standard errors as they were
     res0 = tmp_path / "R0.json"
     assert main(["identify", str(h5), "--law", "lvi-bias", "--noise-draws", "0", "--no-alignment-uncertainty",
-                 "--body-uncertainty", "none", "-o", str(res0)]) == 0
+                 "--bootstrap", "0", "--body-uncertainty", "none", "-o", str(res0)]) == 0
     r0 = json.loads(res0.read_text())
     assert "alignment_uncertainty" not in r0 and "stderr_alignment" not in r0["parameters"][0]
     for p, q in zip(r["parameters"], r0["parameters"]):
         assert q["stderr"] == pytest.approx(p["stderr_fit"], rel=1e-12) and q["value"] == p["value"]
+
+
+def test_chain_bootstrap_reaches_the_standard_errors(short_set, tmp_path):
+    # the plain command on an imported record re-runs the chain (simulate, export, import,
+    # identify) on the nearest physical law: every k and r's standard error is at least the
+    # draws' RMS error, the parts still add in quadrature, the bias is reported
+    from pilotdyn.io.hdf5 import write_experiment
+
+    _, out = short_set
+    exp, _ = import_with_report(out.metadata)
+    assert exp.alignment["sensor_model"]["gyro_noise_density_dps"] == pytest.approx(0.1)  # declared
+    h5 = tmp_path / "M.h5"
+    write_experiment(h5, exp)
+    res = tmp_path / "R.json"
+    assert main(["identify", str(h5), "--law", "lvi-bias", "--noise-draws", "0", "--no-alignment-uncertainty",
+                 "--bootstrap", "2", "-o", str(res)]) == 0
+    r = json.loads(res.read_text())
+    boot = r["chain_bootstrap"]
+    assert boot["draws"] == 2 and len(boot["parameters"]) == len(r["parameters"])
+    for p, b in zip(r["parameters"], boot["parameters"]):
+        err = np.array(b["estimates"]) - b["simulated"]
+        rms = np.sqrt(np.mean(err**2)) * boot["stderr_scale"]
+        assert b["bias"] == pytest.approx(err.mean(), rel=1e-9, abs=1e-15)
+        assert p["stderr"] >= rms * (1 - 1e-9)
+        parts = [p[k] for k in p if k.startswith("stderr_")]
+        assert p["stderr"] == pytest.approx(np.sqrt(np.sum(np.square(parts))), rel=1e-9)
+        assert p["bias_corrected"] == pytest.approx(p["value"] - b["bias"])
+        if abs(b["bias"]) > np.sqrt(p["stderr"] ** 2 - p["stderr_chain"] ** 2 - p.get("stderr_model", 0) ** 2):
+            assert "chain_biased" in p["flags"]
+    # the simulated law is physical: every k and r positive
+    assert all(b["simulated"] > 0 for b, p in zip(boot["parameters"], r["parameters"]) if p["name"] in "kr")
+    imp = r["impedance"]
+    assert imp["stiffness_stderr"][0][1] >= imp["chain_bootstrap"]["stderr"][1] * (1 - 1e-9)
+    assert "bias_corrected" in imp
+    # not on a simulated file
+    sim = tmp_path / "sim.h5"
+    write_experiment(sim, short_set[0])
+    assert main(["identify", str(sim), "--law", "lvi-bias", "--bootstrap", "2", "-o", str(tmp_path / "S.json")]) == 2
+    assert not (tmp_path / "S.json").exists()

@@ -337,7 +337,9 @@ def _print_parameters(parameters: list) -> None:
         err = p.get("error_percent")
         se = "undetermined" if p["stderr"] is None else f"{p['stderr']:.2g}"
         print(f"  {p['joint']:<9}{p['name']:<6}{p['coordinate']:<4}{p['value']:>12.5g} ± {se:<10}"
-              + (f" ({err:+.3f} %)" if err is not None else "") + (" " + ",".join(p["flags"]) if p["flags"] else ""))
+              + (f" ({err:+.3f} %)" if err is not None else "")
+              + (f" bias-corrected {p['bias_corrected']:.5g}" if "bias_corrected" in p else "")
+              + (" " + ",".join(p["flags"]) if p["flags"] else ""))
 
 
 @_command
@@ -448,7 +450,12 @@ def cmd_design(args) -> int:
     scenario = _scenario_of(args)
     d = design_records(scenario, args.law, args.records, level=args.noise, seed=args.seed, progress=None,
                        place_pilot_check=not args.no_placement)
-    files = write_design(d, scenario, args.output, args.law)
+    requirements = None
+    if args.sensor_requirements:
+        from ..studies.sensor_requirements import sensor_requirements
+
+        requirements = sensor_requirements(scenario, args.law, duration=args.sensor_requirements)
+    files = write_design(d, scenario, args.output, args.law, requirements)
     print(f"{args.output}: {len(d.chosen)} records chosen by the {d.criterion} criterion "
           f"(noise {args.noise} on every channel, law {args.law}): " + ", ".join(p.name for p in files))
     from ..studies.design import excitation_label
@@ -470,6 +477,8 @@ def cmd_design(args) -> int:
               f"{o['elevation_deg']:.0f} deg, hinge {np.round(o['hinge'], 3).tolist()}, excitation {o['excitation']} "
               f"would give {100 * o['predicted_relative_stderr']:.1f} %"
               + (f"; or records {longer:.1f}x longer" if longer else ""))
+    if requirements is not None:
+        print("\n".join(requirements.lines()))
     return 0
 
 
@@ -506,9 +515,18 @@ def _result_json(args, rec: _Record, result, uncertainty: dict, comparison) -> d
 
     mech, gravity = rec.mechanism, rec.gravity
     imposed = rec.experiment.truth.law if rec.experiment.truth is not None else None
+    uncertainty = dict(uncertainty)
+    boot = uncertainty.pop("chain_bootstrap", None)       # a Bootstrap (estimation/bootstrap.py)
     out = {**result.to_dict(imposed), **uncertainty}
     # the arm's 2x2 impedance on its independent coordinates, estimated directly (issue 15)
     out["impedance"] = identify_impedance(mech, rec.motion).to_dict(mech, imposed, gravity, law=result.law)
+    if boot is not None:
+        from ..estimation.bootstrap import impedance_with_chain
+
+        out["chain_bootstrap"] = boot.to_dict([prm.label for prm in result.law.parameters])
+        for p, b in zip(out["parameters"], boot.bias):
+            p["bias_corrected"] = p["value"] - float(b)
+        out["impedance"] = impedance_with_chain(out["impedance"], boot)
     out["route"] = rec.route.to_dict()
     out["provenance"] = _provenance(args, args.experiment)
     _name_model_coordinates(out, mech)
@@ -593,6 +611,12 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
 
         noise_spread = propagate_noise(mech, exp, route, law, gravity, draws, overrides)
         result = result.with_propagated("noise", noise_spread.stderr, DOMINATED)
+    boot = _chain_bootstrap(args, rec, result, overrides)
+    if boot is not None:
+        from ..estimation.bootstrap import with_chain
+        from ..estimation.uncertainty import DOMINATED
+
+        result = with_chain(result, boot, DOMINATED)
     if inertia is not None:
         sections = {"body_uncertainty": {
             "fraction": float(inertia[0]), "collective": float(inertia[-1]),
@@ -613,7 +637,38 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
         sections["noise_uncertainty"] = {
             "method": f"spread of the estimates over {draws} records with one more draw of the sensors' "
                       f"white noise at rest (gyroscopes, collective)", "draws": draws}
+    if boot is not None:
+        sections["chain_bootstrap"] = boot
     return result, sections
+
+
+def _chain_bootstrap(args, rec: _Record, result, overrides):
+    """The chain's own error (the motion reconstruction's bias above all) on an imported record:
+    a parametric bootstrap through simulation, export, import and identification
+    (estimation/bootstrap.py, docs/measured.md); None when off (``--bootstrap 0``, a simulated
+    file, a MOTION.h5)."""
+    exp = rec.experiment
+    imported = exp.source == "xsens" and bool(exp.alignment) and _motion_file(args) is None
+    draws = args.bootstrap
+    if draws is None:
+        from ..estimation.bootstrap import BOOTSTRAP_DRAWS
+
+        draws = BOOTSTRAP_DRAWS if imported else 0
+    if not draws:
+        return None
+    if not imported:
+        raise PilotdynError(f"--bootstrap: {args.experiment} is not an imported record (pilotdyn import), "
+                            f"or a MOTION.h5 was given: there is no chain to re-run")
+    if draws < 2:
+        raise PilotdynError(f"--bootstrap {draws}: at least 2 draws (or 0 for none)")
+    from ..estimation.bootstrap import chain_bootstrap, declared_imperfections
+    from ..estimation.impedance import identify_impedance
+
+    if not declared_imperfections(exp)[1]:
+        print(f"pilotdyn: note: {args.experiment} declares no sensor model (metadata [sensor_model]): "
+              f"the chain bootstrap takes the MTx's (simulation/sensor_errors.py REALISTIC)", file=sys.stderr)
+    return chain_bootstrap(exp, result, rec.route, rec.gravity, draws, overrides,
+                           impedance=identify_impedance(rec.mechanism, rec.motion))
 
 
 def _body_uncertainty(result, mech, motion, law, gravity, method, fraction):

@@ -39,6 +39,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _nonnegative_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a duration in s (0 to skip), got {text!r}") from None
+    if not np.isfinite(value) or value < 0 or 0 < value < 2:
+        raise argparse.ArgumentTypeError(f"expected 0 (skip) or a duration of at least 2 s, got {text!r}")
+    return value
+
+
 def _add_model_options(p):
     p.add_argument("--model", metavar="MODEL", default=None,
                    help="the arm model to use instead of the file's: a scenario TOML or SUBJECT.toml "
@@ -271,6 +281,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-draws", type=int, default=None, metavar="N",
                    help="imported records: the sensor noise's share of the standard errors from N re-runs with one "
                         "more draw of the gyroscopes' and collective's noise at rest (default 10; 0 for none)")
+    p.add_argument("--bootstrap", type=int, default=None, metavar="N",
+                   help="imported records: the whole chain's error (above all the motion reconstruction's bias) "
+                        "from N parametric-bootstrap draws: the nearest physical law simulated under the record's "
+                        "seat motion, exported through the declared sensor model, imported and identified again; "
+                        "every standard error is at least the draws' RMS error and RESULT.json gives the bias and "
+                        "bias-corrected values (default 6; 0 for none; about 5 s of CPU per draw on 30 s; "
+                        "docs/measured.md)")
     p.add_argument("--body-uncertainty", metavar="FRACTION|none", type=_body_uncertainty, default=None,
                    help="relative standard deviation of every segment's mass, centre of mass and inertia "
                         "and of the collective's mass, propagated into every standard error and flag "
@@ -312,6 +329,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="seed of the prediction's noise draw")
     p.add_argument("--no-placement", action="store_true",
                    help="check candidate postures with the arm alone, without placing the whole pilot again")
+    p.add_argument("--sensor-requirements", type=_nonnegative_seconds, default=10.0, metavar="SECONDS",
+                   help="also measure, on a record of SECONDS of the scenario's test, the sensor accuracy "
+                        "(gyroscope and accelerometer noise, mounting, orientation) at which each per-joint k "
+                        "and r stays within 10 %% / 25 %% (design.json 'sensor_requirements' and the screen; "
+                        "default 10 s, about 4 s of CPU; 0: skip; docs/measured.md)")
     p.add_argument("-o", "--output", required=True, help="output folder (record files are never overwritten)")
     p.set_defaults(func=commands.cmd_design)
 

@@ -110,10 +110,63 @@ def _lag_residual(spline, t, lag, Omega):
     return float(r @ r), r, spline(t + lag, 2)
 
 
+#: independent rates of the arm about q0 (the signal subspace of the six gyroscope channels)
+SIGNAL_RANK = 2
+#: time blocks of the jackknife of the lag
+CLOCK_BLOCKS = 10
+
+
+def _signal_basis(Omega: np.ndarray, noise_cov: np.ndarray, rank: int) -> np.ndarray:
+    """(k, rank): the ``rank`` directions of largest signal-to-noise of the channels
+    (generalised eigenvectors of ``Omega^T Omega`` against the noise covariance)."""
+    from scipy.linalg import eigh
+
+    _, V = eigh(Omega.T @ Omega, Omega.shape[0] * noise_cov)
+    return V[:, -rank:]
+
+
+def _lag_fit(spline, t, Omega, noise_cov, max_lag, rate) -> float:
+    """The lag minimising the bias-compensated residual (see :func:`estimate_clock_offset`)."""
+    from scipy.optimize import minimize_scalar
+
+    n = t.size
+    P = _signal_basis(Omega, noise_cov, SIGNAL_RANK)
+    Op = Omega @ P
+    # normal matrix less the noise's share: the regression's attenuation removed (Eq. of the
+    # bias-compensated least squares: (X^T X - n Sigma_N)^-1 X^T y)
+    A = np.linalg.inv(Op.T @ Op - n * P.T @ noise_cov @ P)
+
+    def cost(d):
+        cr = spline(t + d, 1)
+        x = Op.T @ cr
+        return float(cr @ cr - x @ A @ x)
+
+    lags = np.arange(-max_lag, max_lag + 0.5 / rate, 1.0 / rate)
+    i = int(np.clip(np.argmin([cost(d) for d in lags]), 1, len(lags) - 2))
+    res = minimize_scalar(cost, bounds=(lags[i - 1], lags[i + 1]), method="bounded", options={"xatol": 1e-7})
+    return float(res.x)
+
+
 def estimate_clock_offset(time: np.ndarray, gyros: np.ndarray, collective: np.ndarray,
                           rate: float, max_lag: float = 0.1,
-                          mask: np.ndarray | None = None) -> tuple[float, float, float]:
+                          mask: np.ndarray | None = None,
+                          noise_mask: np.ndarray | None = None) -> tuple[float, float, float]:
     """Lag of the collective against the gyroscopes, from their kinematic consistency.
+
+    Without ``noise_mask``: ``d`` minimises the least-squares residual of ``c'(t + d)`` on the
+    six band-passed gyroscope channels; the standard error is Gauss-Newton's.
+
+    With ``noise_mask`` (samples at rest: the gyroscopes' noise covariance ``Sigma_N``): the
+    least-squares fit on noisy regressors is attenuated unequally along the two independent
+    rates, whose phases differ, and the lag then absorbs the phase mismatch (measured: -0.48 ms
+    mean over 16 seeds of the realistic MTx record, 1.96 standard errors covered 40 % of them).
+    The fit is then made on the two channel combinations of largest signal-to-noise ratio
+    with the normal matrix less ``n Sigma_N`` (bias-compensated least squares; on all six
+    channels it diverged, the four noise-only directions being near zero): measured over the
+    same 16 seeds, mean +0.03 ms, SD 0.27 ms. Its standard error: a block jackknife over
+    :data:`CLOCK_BLOCKS` time blocks, with in quadrature the share of the correction that the
+    sampling error of ``Sigma_N`` leaves (``|d - d_LS| sqrt(2 / nu)``, ``nu = 2 B T`` degrees
+    of freedom of a band ``B`` seen for ``T`` seconds at rest).
 
     Parameters
     ----------
@@ -129,6 +182,8 @@ def estimate_clock_offset(time: np.ndarray, gyros: np.ndarray, collective: np.nd
         s, the search range is ``[-max_lag, max_lag]``.
     mask : ndarray of shape (n,), bool, optional
         Samples used (e.g. the excited part); the ``max_lag`` ends are always left out.
+    noise_mask : ndarray of shape (n,), bool, optional
+        Samples at rest (at least ``2 k`` of them), for the bias-compensated fit.
 
     Returns
     -------
@@ -139,7 +194,7 @@ def estimate_clock_offset(time: np.ndarray, gyros: np.ndarray, collective: np.nd
     stderr : float
         s, standard error of ``lag``.
     residual : float
-        Relative residual of the fit at ``lag`` (0: exact).
+        Relative residual of the least-squares fit at its lag (0: exact).
     """
     c = band(collective, rate)
     W = band(gyros, rate)
@@ -167,7 +222,17 @@ def estimate_clock_offset(time: np.ndarray, gyros: np.ndarray, collective: np.nd
     sigma2 = float(r @ r) / dof
     inflation = (0.5 * rate) / (12.0 - 0.3)  # correlated samples of the band-passed residual
     stderr = math.sqrt(sigma2 / float(s @ s) * inflation)
-    return lag, stderr, rel
+    if noise_mask is None or int(np.sum(noise_mask)) < 2 * W.shape[1]:
+        return lag, stderr, rel
+    noise_cov = np.cov(W[noise_mask].T)
+    lag_bc = _lag_fit(spline, t, Omega, noise_cov, max_lag, rate)
+    blocks = np.array_split(np.arange(t.size), CLOCK_BLOCKS)
+    jack = np.array([_lag_fit(spline, np.delete(t, b), np.delete(Omega, b, axis=0), noise_cov, max_lag, rate)
+                     for b in blocks])
+    se_jack = math.sqrt((CLOCK_BLOCKS - 1) / CLOCK_BLOCKS * float(np.sum((jack - jack.mean()) ** 2)))
+    nu = 2.0 * (12.0 - 0.3) * int(np.sum(noise_mask)) / rate
+    se_noise_cov = abs(lag_bc - lag) * math.sqrt(2.0 / nu)
+    return lag_bc, math.hypot(se_jack, se_noise_cov), rel
 
 
 def _wahba(B: np.ndarray) -> np.ndarray:

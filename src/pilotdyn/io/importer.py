@@ -151,7 +151,8 @@ _FIELDS = {
                   "acc_threshold": Field(NUMBER, 0.2, positive=True, unit="m/s^2")},
     "positions": {"highpass_hz": Field(NUMBER, 0.2, positive=True, unit="Hz")},
 }
-_TABLES = {"": ("subject", "arm", "cockpit", "frame", "sensors", "seat", "collective", "alignment", "positions"),
+_TABLES = {"": ("subject", "arm", "cockpit", "frame", "sensors", "seat", "collective", "alignment", "positions",
+                "sensor_model"),
            "sensors": IMUS}
 
 
@@ -170,6 +171,7 @@ class _Metadata:
     collective: dict
     alignment: dict
     highpass_hz: float
+    sensor_model: dict | None = None
 
 
 def _resolve(meta_path: Path, name: str) -> Path:
@@ -201,7 +203,24 @@ def _read_metadata(path: Path) -> _Metadata:
     return _Metadata(path=path, doc=doc, name=path.stem if top["name"] is None else top["name"],
                      description=top["description"], sample_rate=top["sample_rate"], max_gap=top["max_gap"],
                      gravity=top["gravity"], frame=frame, sensors=sensors, seat=seat, collective=coll,
-                     alignment=align, highpass_hz=pos["highpass_hz"])
+                     alignment=align, highpass_hz=pos["highpass_hz"], sensor_model=_sensor_model(doc, source))
+
+
+def _sensor_model(doc: dict, source: str) -> dict | None:
+    """``[sensor_model]``: the rig's declared sensor specs (``simulation.sensor_errors.Imperfections``
+    fields), for the chain bootstrap of ``pilotdyn identify`` (estimation/bootstrap.py); None if absent."""
+    if "sensor_model" not in doc:
+        return None
+    from ..errors import ConfigurationError
+    from ..simulation.sensor_errors import REALISTIC, imperfections_from_mapping
+
+    if not isinstance(doc["sensor_model"], dict):
+        raise MetadataError(f"{source}: field sensor_model must be a table.")
+    try:
+        imperfections_from_mapping(doc["sensor_model"], REALISTIC, f"{source}: sensor_model")
+    except ConfigurationError as exc:
+        raise MetadataError(str(exc)) from None
+    return dict(doc["sensor_model"])
 
 
 # ------------------------------------------------------------------------ CSV
@@ -759,11 +778,18 @@ def import_with_report(metadata_path) -> tuple[Experiment, ImportReport]:
                             f"(standard error {1e3 * first.clock['stderr']:.2f} ms) added to the "
                             f"Xsens time offsets")
         exp = _with_scenario_text(exp, meta, report)
-        return replace(exp, alignment=_alignment_sigmas(report)), report
+        return replace(exp, alignment=_declared(_alignment_sigmas(report), meta)), report
     shift = 0.0 if clock == "none" else float(clock)
     exp, report = _import_pass(meta, shift, estimate_clock=False)
     report.clock = {"method": "none" if clock == "none" else "given", "applied": shift}
-    return exp, report
+    return replace(exp, alignment=_declared(exp.alignment, meta)), report
+
+
+def _declared(alignment: dict | None, meta: _Metadata) -> dict | None:
+    """The alignment record with the metadata's declared sensor model, if any."""
+    if not meta.sensor_model:
+        return alignment
+    return dict(alignment or {}, sensor_model=dict(meta.sensor_model))
 
 
 def _with_scenario_text(exp: Experiment, meta, report) -> Experiment:
@@ -1238,10 +1264,13 @@ def _estimate_clock(gyro, collective, time, rate, static, meta) -> dict:
     from ..estimation.calibration import estimate_clock_offset
 
     mask = np.ones(time.size, dtype=bool)
+    rest = None
     if static is not None:
         mask &= time > time[static[1] - 1] + 1.5  # past the excitation's ramp (non-stationary)
+        # the gyroscopes' noise at rest, away from the band-pass's start and the excitation's ramp
+        rest = (time > time[0] + 0.5) & (time > time[static[0]]) & (time < time[static[1] - 1] - 0.2)
     lag, stderr, rel = estimate_clock_offset(time, np.hstack([gyro[n] for n in IMUS]), collective,
-                                             rate, MAX_CLOCK_OFFSET, mask)
+                                             rate, MAX_CLOCK_OFFSET, mask, noise_mask=rest)
     if abs(lag) > 0.98 * MAX_CLOCK_OFFSET:
         raise MeasuredDataError(
             f"metadata '{meta.path}': the clock offset between the Xsens files and the cockpit CSV "

@@ -86,6 +86,10 @@ class ExportedSet:
     truth: dict
 
 
+#: fields of Imperfections that are this lab's facts, not the sensors' specs: not declared
+HIDDEN_SPECS = ("heading_deg",)
+
+
 def load_imperfections(spec: str | None) -> Imperfections:
     """``None`` or ``'realistic'`` -> :data:`REALISTIC`; ``'perfect'`` -> :data:`PERFECT`;
     else a TOML file whose ``[imperfections]`` table (or top level) overrides
@@ -179,7 +183,7 @@ def export_measured(experiment, folder, imperfections: Imperfections = REALISTIC
     delta = _write_cockpit(cockpit, record, imp, seed)
     metadata = folder / "metadata.toml"
     with atomic_path(metadata) as tmp:
-        tmp.write_text(_metadata_text(experiment.scenario, scenario, nominal, files, g, imp.xsens_rate_hz,
+        tmp.write_text(_metadata_text(experiment.scenario, scenario, nominal, files, g, imp,
                                       seed, source_name), encoding="utf-8")
     hidden = {"seed": int(seed), "imperfections": imp.as_dict(), "heading_deg": imp.heading_deg,
               "clock_offset": delta, "clock_drift_ppm": imp.clock_drift_ppm,
@@ -370,11 +374,12 @@ def _write_cockpit(path: Path, record: _RigRecord, imp: Imperfections, seed: int
     return delta
 
 
-def _metadata_text(scenario_text: str, scenario, nominal, files: dict, g: np.ndarray, xsens_rate: float,
+def _metadata_text(scenario_text: str, scenario, nominal, files: dict, g: np.ndarray, imp: Imperfections,
                    seed: int, source_name: str) -> str:
     """``metadata.toml`` as the experimenter writes it: nominal values only (the scenario's
     subject, arm and cockpit; the nominal mountings and time offset; heading, clock offset
-    and mounting to be estimated)."""
+    and mounting to be estimated; the rig's sensor specs, not this record's draws)."""
+    xsens_rate = imp.xsens_rate_hz
     doc = tomllib.loads(scenario_text)
     gravity = float(np.linalg.norm(g))
     meta = [f"# Measured set written by 'pilotdyn export-measured' (seed {seed}); the import never",
@@ -395,5 +400,8 @@ def _metadata_text(scenario_text: str, scenario, nominal, files: dict, g: np.nda
     meta += ['[seat]', 'file = "cockpit.csv"', "", '[collective]', 'file = "cockpit.csv"', 'zero = "auto"', "",
              '[alignment]', 'static = "auto"',
              'mounting = "kinematic"        # static interval, then gyroscopes through the mechanism',
-             'clock_offset = "estimate"     # the cockpit clock is not the Xsens one', ""]
-    return "\n".join(meta)
+             'clock_offset = "estimate"     # the cockpit clock is not the Xsens one', "",
+             "# the rig's sensor specs (datasheet figures, not this record's draws): the chain",
+             "# bootstrap of pilotdyn identify simulates them (docs/measured.md)", "[sensor_model]"]
+    meta += [f"{k} = {toml_value(v)}" for k, v in imp.as_dict().items() if k not in HIDDEN_SPECS]
+    return "\n".join(meta + [""])

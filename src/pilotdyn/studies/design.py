@@ -459,7 +459,7 @@ def _ncomb(n, k):
     return comb(n, k)
 
 
-def write_design(design: Design, scenario, out_dir, kind: str) -> list:
+def write_design(design: Design, scenario, out_dir, kind: str, requirements=None) -> list:
     """Write ``DIR/record-i.toml`` (complete scenarios) and ``DIR/design.json``.
 
     Parameters
@@ -471,6 +471,8 @@ def write_design(design: Design, scenario, out_dir, kind: str) -> list:
         Created if missing; existing record files are not overwritten (error).
     kind : str
         The law.
+    requirements : SensorRequirements, optional
+        Written as ``sensor_requirements`` (:mod:`pilotdyn.studies.sensor_requirements`).
 
     Returns
     -------
@@ -533,6 +535,7 @@ def write_design(design: Design, scenario, out_dir, kind: str) -> list:
         "excitations": {k: {"impedance_stderr": np.sqrt(np.diag(v)).tolist()}
                         for k, v in design.excitation_covariances.items()},
         "excitations_meaning": "candidate excitations: the measured standard errors of (K11, K12, K22, R11, R12, R22) "
-                               "at the scenario's posture (N m/rad, N m s/rad)"})
+                               "at the scenario's posture (N m/rad, N m s/rad)",
+        **({"sensor_requirements": requirements.to_dict()} if requirements is not None else {})})
     written.append(out / "design.json")
     return written

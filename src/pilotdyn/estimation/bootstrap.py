@@ -225,6 +225,11 @@ def declared_imperfections(experiment):
     """The sensor model an imported record declares (its metadata's ``[sensor_model]``), else
     :data:`pilotdyn.simulation.sensor_errors.REALISTIC` (the MTx of the paper's rig).
 
+    Parameters
+    ----------
+    experiment : Experiment
+        An imported record: ``alignment["sensor_model"]`` (written by ``pilotdyn import``).
+
     Returns
     -------
     imperfections : Imperfections

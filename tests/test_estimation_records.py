@@ -38,16 +38,19 @@ def test_the_law_maps_onto_each_records_impedance(four_records):
 def test_four_postures_determine_the_orthotropic_law(four_records):
     mechs = [m for _, _, m in four_records]
     motions = [motion_from_truth(e) for _, e, _ in four_records]
-    # exact motion: the second-order impedance fit (the first-order model's own error, 0.4 % per
-    # record on these 6 s, is amplified by the stack)
-    res = identify_records(mechs, motions, "lvo-bias", gravity_vector(True), impedance_order="second")
+    # exact motion: the second-order impedance fit by default (the first-order model's own error,
+    # 0.4 % per record on these 6 s, is amplified by the stack)
+    res = identify_records(mechs, motions, "lvo-bias", gravity_vector(True))
+    first = identify_records(mechs, motions, "lvo-bias", gravity_vector(True), impedance_order="first")
+    assert all(i.method.endswith("-linear") for i in first.impedances)
+    assert not any(i.method.endswith("-linear") for i in res.impedances)
     truth = four_records[0][1].truth.law
     ref = np.array([truth.parameter_value(p) for p in res.parameters])
     err = 100 * (res.values - ref) / ref
     assert np.all(np.abs(err) < 3.0), dict(zip([p.label for p in res.parameters], err.round(2)))
     assert res.identifiability.condition_number < 100
     # one posture alone determines 3 + 3 combinations of the 6 + 6: singular to rounding
-    one = identify_records(mechs[:1], motions[:1], "lvo-bias", gravity_vector(True), impedance_order="second")
+    one = identify_records(mechs[:1], motions[:1], "lvo-bias", gravity_vector(True))
     assert one.identifiability.condition_number > 1e6
     assert any("undetermined_combination" in f for f in one.flags)
 

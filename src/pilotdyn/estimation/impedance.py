@@ -463,7 +463,8 @@ def seat_acceleration_from_position(time: np.ndarray, position: np.ndarray, wind
 
 def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
                        estimator: str = "iv", progress=None, extra=None, forces=None,
-                       instrument_input: np.ndarray | None = None, order: str = "auto") -> Impedance:
+                       instrument_input: np.ndarray | None = None, order: str = "auto",
+                       covariance: str = "iv") -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     The fit with the second-order terms (cubic potential, configuration-dependent damping) is
@@ -499,6 +500,13 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
         (default: ``motion.seat_acceleration``, the one in the equations). An acceleration
         measured independently of the seat accelerometer (:func:`seat_acceleration_from_position`)
         keeps the accelerometer's noise, which is in the equations, out of the instruments.
+    covariance : {'iv', 'jackknife'}
+        The correlation of :attr:`Impedance.covariance` (its diagonal is the reported standard
+        errors either way): ``iv`` (default) the instrumental-variable formula's, for white
+        residuals; ``jackknife`` the delete-one-block jackknife's, which also carries the
+        coloured residuals of a reconstructed motion (the several-record estimator's, with 30
+        blocks: with the IV correlation the stack's reduced chi-square on clean records of the
+        female case averaged 2.2 and called 6 of 20 inconsistent, with it 0.95 and none).
     order : {'auto', 'second', 'first'}
         ``auto``: the rule above; ``second`` / ``first``: that fit (the several-record
         estimator takes the first-order one on noisy records: the second-order regressors,
@@ -511,19 +519,21 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
     """
     if order not in ("auto", "second", "first"):
         raise PilotdynError(f"impedance order must be 'auto', 'second' or 'first', got {order!r}")
+    if covariance not in ("iv", "jackknife"):
+        raise PilotdynError(f"impedance covariance must be 'iv' or 'jackknife', got {covariance!r}")
     # the projection of each sample, made once for both fits
     forces = {} if forces is None else {"f": np.asarray(forces, dtype=float)}
     if order == "second":
         return _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces, extra,
-                                   instrument_input)
+                                   instrument_input, covariance)
     linear = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, 8, forces, extra,
-                                 instrument_input)
+                                 instrument_input, covariance)
     if order == "first":
         from dataclasses import replace
 
         return replace(linear, method=linear.method + "-linear")
     full = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces, extra,
-                               instrument_input)
+                               instrument_input, covariance)
     se_full = np.r_[full.stiffness_stderr.ravel(), full.damping_stderr.ravel()]
     se_lin = np.r_[linear.stiffness_stderr.ravel(), linear.damping_stderr.ravel()]
     if np.all(np.isfinite(se_full)) and np.all(se_full <= 3.0 * se_lin):
@@ -535,7 +545,8 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
 
 def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
                         estimator: str = "iv", progress=None, nu: int = NU, forces=None,
-                        extra=None, instrument_input: np.ndarray | None = None) -> Impedance:
+                        extra=None, instrument_input: np.ndarray | None = None,
+                        covariance: str = "iv") -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     Parameters
@@ -569,6 +580,8 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
         Columns whose linear effect on the fit is returned as ``response``.
     instrument_input : ndarray of shape (n, 3), optional
         m/s^2, the seat acceleration driving the instruments (default the motion's).
+    covariance : {'iv', 'jackknife'}
+        The correlation of the returned covariance (:func:`identify_impedance`).
 
     Returns
     -------
@@ -667,7 +680,8 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
                                  "meaning": "quasi-static moment about the hinge per collective rotation, "
                                             "the hand free to turn on the handle (grip condensed out)"},
                      residual_rms=rms, condition_number=float(np.linalg.cond(Xs)), n_samples=n,
-                     method=method, covariance=_scaled_covariance(cov[2:8, 2:8], se[2:8]), response=response)
+                     method=method, response=response,
+                     covariance=_scaled_covariance((cov_jack if covariance == "jackknife" else cov)[2:8, 2:8], se[2:8]))
 
 
 def _scaled_covariance(cov: np.ndarray, se: np.ndarray) -> np.ndarray:

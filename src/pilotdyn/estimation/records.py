@@ -142,6 +142,9 @@ def impedance_design(mechanism: Mechanism, kind: str, gravity: np.ndarray):
     return A, np.r_[Kg[_TRIU], np.zeros(3)], m0
 
 
+#: Jackknife blocks of each record's impedance covariance (its correlation is the jackknife's:
+#: identify_impedance(covariance="jackknife"); 30 blocks of about 1 s on a 30 s record).
+IMPEDANCE_BLOCKS = 30
 #: Labels of the shared co-contraction moments (law coordinates, segment-fixed axes), N m.
 COCONTRACTION_LABELS = ("cocontraction shoulder x", "cocontraction shoulder y", "cocontraction shoulder z",
                         "cocontraction elbow z", "cocontraction wrist x", "cocontraction wrist y")
@@ -363,7 +366,7 @@ def stack(designs, impedances, kind: str, extra_labels=()):
 
 def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: float = 1.0,
                      inertia: float | None = None, seat_positions=None, cocontraction: str = "none",
-                     impedance_order: str = "first") -> RecordsIdentification:
+                     impedance_order: str = "default") -> RecordsIdentification:
     """Identify one law (shared ``k``, ``r``) from several records (module docstring).
 
     Parameters
@@ -388,13 +391,14 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
         instruments of the record's impedance (:func:`pilotdyn.estimation.impedance.seat_acceleration_from_position`),
         so the seat accelerometer's noise, which is in the equations, is not in the instruments
         too. Without it, the accelerometer drives them (biased at high noise).
-    impedance_order : {'first', 'second', 'auto'}
+    impedance_order : {'default', 'first', 'second', 'auto'}
         Of each record's impedance fit (:func:`pilotdyn.estimation.impedance.identify_impedance`).
-        ``first`` (default): on noisy records the second-order terms' regressors (products of
-        the noisy ``z``, ``ż``) bias the fit (female case: -11 % on the grip stiffness at
-        ``high``, -0.8 % at ``low``; first order -0.4 % and -0.2 %); ``second`` for exact or
-        nearly exact motion of large amplitude, where the first-order model's own error (0.4 %
-        on 6 s of ``table12-xyz``) is what is left.
+        ``default``: ``second`` on the exact motion (``motion.source == "truth"``), ``first``
+        on a reconstructed one. On noisy records the second-order terms' regressors (products
+        of the noisy ``z``, ``ż``) bias the fit (female case: -11 % on the grip stiffness at
+        ``high``, -0.8 % at ``low``; first order -0.4 % and -0.2 %); on exact motion of large
+        amplitude the first-order model's own error (0.4 % per record on 6 s of
+        ``table12-xyz``, 8 % on the stack) is what is left, and the second-order fit removes it.
     cocontraction : {'none', 'shared'}
         ``none``: each record's preload is its minimum-norm equilibrium preload
         (:data:`PRELOAD_ASSUMPTION`). ``shared``: the records also share co-contraction moments
@@ -421,6 +425,8 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
         raise PilotdynError("give one motion per record")
     if cocontraction not in ("none", "shared"):
         raise PilotdynError(f"cocontraction must be 'none' or 'shared', got {cocontraction!r}")
+    if impedance_order not in ("default", "first", "second", "auto"):
+        raise PilotdynError(f"impedance_order must be default, first, second or auto, got {impedance_order!r}")
     if cocontraction == "shared" and inertia is not None:
         raise PilotdynError("a shared co-contraction is not estimated together with the inertia (--inertia estimate)")
     if seat_positions is not None and len(seat_positions) != len(motions):
@@ -442,8 +448,11 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
                 raise PilotdynError(f"record {r + 1}: the seat position has shape {pos.shape}, the motion "
                                     f"{motion.time.size} samples")
             inst = seat_acceleration_from_position(motion.time, pos)
-        imp = identify_impedance(mech, motion, trim=trim, extra=extra, forces=forces, order=impedance_order,
-                                 instrument_input=inst)
+        order = impedance_order
+        if order == "default":
+            order = "second" if getattr(motion, "source", "") == "truth" else "first"
+        imp = identify_impedance(mech, motion, trim=trim, extra=extra, forces=forces, order=order,
+                                 instrument_input=inst, blocks=IMPEDANCE_BLOCKS, covariance="jackknife")
         A, known, m0 = impedance_design(mech, kind, gravity)
         impedances.append(imp)
         designs.append((A, known, cocontraction_design(mech)) if cocontraction == "shared" else (A, known))

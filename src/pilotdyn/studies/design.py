@@ -300,8 +300,9 @@ def excitation_label(axes: str, weights) -> str:
 
 def _measured_covariance(scenario, excitation, mech, level, seed: int, progress=None):
     """Mean impedance covariance (6, 6) of ``DRAWS`` noisy draws of the scenario with ``excitation``,
-    by the several-record estimator (first order, instruments from the seat position)."""
+    by the several-record estimator (first order, instruments from the seat position, jackknife covariance)."""
     from ..estimation.impedance import seat_acceleration_from_position
+    from ..estimation.records import IMPEDANCE_BLOCKS
 
     sc = scenario.with_test(excitation=excitation)
     exact = run_scenario(sc, progress=progress, noise_level="none")
@@ -309,7 +310,7 @@ def _measured_covariance(scenario, excitation, mech, level, seed: int, progress=
     for d in range(DRAWS):
         noisy = apply_measurement_noise(exact, level, seed + 7919 * d, scenario.test.noise.cutoff, "all")
         motion = reconstruct(mech, noisy, gravity=exact.truth.gravity)
-        imp = identify_impedance(mech, motion, order="first",
+        imp = identify_impedance(mech, motion, order="first", blocks=IMPEDANCE_BLOCKS, covariance="jackknife",
                                  instrument_input=seat_acceleration_from_position(noisy.time, noisy.seat_position))
         covs.append(imp.covariance)
     return np.mean(covs, axis=0), exact

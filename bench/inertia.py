@@ -1,10 +1,12 @@
 """The law from the designed records under a wrong body model, nominal against ``--inertia estimate``
 (issue 11, item 4).
 
-    PYTHONPATH=src python3 bench/inertia.py DIR [--draws 20] [--duration 30] [--level low] [--json FILE]
+    PYTHONPATH=src python3 bench/inertia.py DIR [--draws 20] [--duration 30] [--level low]
+        [--collective-uncertainty FRACTION] [--json FILE]
 
 DIR holds the records of ``pilotdyn design bench/cases/female-lvo.toml --law lvo-bias --records 4
--o DIR`` (issue 15). Per draw d (1..N) every record is simulated with the same true body, every
+-o DIR`` (issue 15); bench/cases/female-lvo-design4 is the design the figures of
+docs/model-error.md used. Per draw d (1..N) every record is simulated with the same true body, every
 segment's mass, centre of mass and inertia drawn within +-SPREAD (``[model_error] seed = d,
 spread = SPREAD``, uniform; the collective exact), with noise LEVEL on every channel (seed
 1000 d + record), and the four files identified together by the plain command

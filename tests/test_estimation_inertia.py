@@ -133,8 +133,9 @@ def test_records_with_the_inertia_estimated_beat_the_nominal_body():
         motions.append(motion_from_truth(exp))
     g = np.asarray(exp.truth.gravity)
     truth = exp.truth.law
-    nom = identify_records(mechs, motions, "lvo-bias", g)
-    est = identify_records(mechs, motions, "lvo-bias", g, inertia=0.10)
+    # exact motion: the second-order impedance fit (the first-order model's own error is what is left)
+    nom = identify_records(mechs, motions, "lvo-bias", g, impedance_order="second")
+    est = identify_records(mechs, motions, "lvo-bias", g, inertia=0.10, impedance_order="second")
     ref = np.array([truth.parameter_value(p) for p in est.parameters])
     e_nom = np.abs(nom.values - ref) / ref
     e_est = np.abs(est.values - ref) / ref
@@ -164,4 +165,54 @@ def test_cli_inertia_estimate(tmp_path):
     assert all("stderr_model" in p for p in r["parameters"])
     assert main(["identify", str(h5), "--law", "lvi-bias", "-o", str(tmp_path / "x.json"), "--inertia", "estimate",
                  "--body-uncertainty", "none"]) != 0
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_impedance_body_model_part_against_finite_differences():
+    """The impedance's sensitivity to each inertial factor from the fit's response to the
+    inertial regressor equals re-fitting with the factor changed (central differences, the
+    estimator re-run whole: its weights and instruments move too)."""
+    from pilotdyn.estimation.impedance import identify_impedance
+    from pilotdyn.estimation.inertia import impedance_with_body_uncertainty
+
+    s = short("table12-xyz", duration=6.0)
+    exp = run_scenario(s, progress=False)
+    mech = s.model.build_mechanism()
+    m = motion_from_truth(exp)
+    imp, cov, S = impedance_with_body_uncertainty(mech, m, 0.10)
+    iu = np.triu_indices(2)
+    for j in (3, 4, 9):                                          # forearm mass, forearm com, collective mass
+        key = BODY_QUANTITIES[j]
+        up = identify_impedance(perturbed_mechanism(mech, {key: 1.02}), m)
+        dn = identify_impedance(perturbed_mechanism(mech, {key: 0.98}), m)
+        fd = (np.r_[up.stiffness[iu], up.damping[iu]] - np.r_[dn.stiffness[iu], dn.damping[iu]]) / 0.04
+        scale = np.abs(fd).max()
+        assert np.allclose(S[:, j], fd, atol=0.05 * scale), (key, S[:, j], fd)
+    assert np.allclose(cov, 0.01 * S @ S.T)
+
+
+def test_geometry_uncertainty_covers_a_moved_shoulder(tmp_path):
+    """A record whose true shoulder centre is 2 cm forward of the model's: with the inertial
+    propagation alone the wrist damping's interval misses (docs/model-error.md, item 5); with
+    --geometry-uncertainty 0.02,0.01 the shoulder and grip are propagated too and every interval covers."""
+    text = short("table6", duration=6.0).text.replace("duration = 30.0", "duration = 6.0")
+    scen = tmp_path / "s.toml"
+    scen.write_text(text + "\n[model_error]\nshoulder = [0.02, 0.0, 0.0]\n")
+    h5 = tmp_path / "e.h5"
+    assert main(["simulate", str(scen), "-o", str(h5)]) == 0
+    runs = {}
+    for tag, extra in (("body", []), ("geometry", ["--geometry-uncertainty", "0.02,0.01"])):
+        out = tmp_path / f"{tag}.json"
+        assert main(["identify", str(h5), "--law", "lvi-bias", "-o", str(out), *extra]) == 0
+        runs[tag] = {f"{p['joint']}.{p['name']}.{p['coordinate']}": p for p in json.loads(out.read_text())["parameters"]}
+
+    def covered(p):
+        return abs(p["value"] - p["imposed"]) <= 1.96 * p["stderr"]
+
+    assert not covered(runs["body"]["wrist.r.all"])
+    assert all(covered(p) for p in runs["geometry"].values())
+    assert all(p["stderr_geometry"] > 0 for p in runs["geometry"].values())
+    with pytest.raises(SystemExit) as exc:                           # argparse: one line, exit 2
+        main(["identify", str(h5), "--law", "lvi-bias", "-o", str(tmp_path / "x.json"), "--geometry-uncertainty", "0.02"])
+    assert exc.value.code == 2
     assert not (tmp_path / "x.json").exists()

@@ -376,6 +376,8 @@ def _identify_records(args) -> int:
                             "(pilotdyn compare-laws ranks laws on several records)")
     if _motion_file(args):
         raise PilotdynError("--motion MOTION.h5 names one record's motion; with several records leave it out")
+    if getattr(args, "geometry_uncertainty", None) is not None:
+        raise PilotdynError("--geometry-uncertainty is propagated on one record; with several it is not built yet")
     paths = list(args.experiment)
     check_outputs({"-o": args.output}, inputs=paths + [args.model, args.model_map])
     inertia = _inertia_prior(args)                          # the options checked before any work
@@ -511,15 +513,16 @@ def cmd_identify(args) -> int:
 def _result_json(args, rec: _Record, result, uncertainty: dict, comparison) -> dict:
     """RESULT.json (docs/identification.md): the law with its errors against the imposed one, the
     uncertainty sections, the arm's impedance, the route, provenance, model and gravity."""
-    from ..estimation.impedance import identify_impedance
-
     mech, gravity = rec.mechanism, rec.gravity
     imposed = rec.experiment.truth.law if rec.experiment.truth is not None else None
     uncertainty = dict(uncertainty)
     boot = uncertainty.pop("chain_bootstrap", None)       # a Bootstrap (estimation/bootstrap.py)
     out = {**result.to_dict(imposed), **uncertainty}
-    # the arm's 2x2 impedance on its independent coordinates, estimated directly (issue 15)
-    out["impedance"] = identify_impedance(mech, rec.motion).to_dict(mech, imposed, gravity, law=result.law)
+    # the arm's 2x2 impedance on its independent coordinates, estimated directly (issue 15), with
+    # the body model's part of its errors
+    inertia = _inertia_prior(args)
+    out["impedance"] = _impedance_entry(mech, rec.motion, imposed, gravity, result.law,
+                                        inertia if inertia is not None else args.body_uncertainty)
     if boot is not None:
         from ..estimation.bootstrap import impedance_with_chain
 
@@ -637,6 +640,7 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
         sections["noise_uncertainty"] = {
             "method": f"spread of the estimates over {draws} records with one more draw of the sensors' "
                       f"white noise at rest (gyroscopes, collective)", "draws": draws}
+    result, sections["geometry_uncertainty"] = _geometry_uncertainty(args, rec, law, result, inertia, overrides)
     if boot is not None:
         sections["chain_bootstrap"] = boot
     return result, sections
@@ -669,6 +673,60 @@ def _chain_bootstrap(args, rec: _Record, result, overrides):
               f"the chain bootstrap takes the MTx's (simulation/sensor_errors.py REALISTIC)", file=sys.stderr)
     return chain_bootstrap(exp, result, rec.route, rec.gravity, draws, overrides,
                            impedance=identify_impedance(rec.mechanism, rec.motion))
+
+
+def _geometry_uncertainty(args, rec: _Record, law: str, result, inertia, overrides):
+    """``--geometry-uncertainty``: the shoulder centre's and the grip point's part of every
+    standard error (the motion reconstructed again with each moved model,
+    :func:`pilotdyn.estimation.body_uncertainty.geometry_sensitivity`), and RESULT.json's
+    ``geometry_uncertainty`` (``{"sigma_m": None}`` when not asked)."""
+    from ..estimation.identification import METHODS
+
+    if args.geometry_uncertainty is None:
+        return result, {"sigma_m": None}
+    if _motion_file(args) is not None:
+        raise PilotdynError("--geometry-uncertainty reconstructs the motion again with the moved model; "
+                            "it cannot with --motion MOTION.h5 (leave one out)")
+    from ..estimation.body_uncertainty import geometry_sensitivity
+    from ..estimation.route import route_motion
+
+    def estimate(m):
+        moved = route_motion(m, rec.experiment, rec.route, rec.gravity, overrides)
+        return METHODS[rec.route.method](m, moved, law, rec.gravity, inertia=inertia).law.values
+
+    geometry = geometry_sensitivity(estimate, rec.mechanism, *args.geometry_uncertainty)
+    result = result.with_propagated("geometry", geometry.stderr)
+    return result, geometry.to_dict([prm.label for prm in result.law.parameters])
+
+
+def _impedance_entry(mech, motion, imposed, gravity, law, prior) -> dict:
+    """RESULT.json's ``impedance``, with the body model's part of its standard errors
+    (``stiffness_stderr_model``, ``damping_stderr_model``; ``stiffness_stderr`` and
+    ``damping_stderr`` stay the fit's) unless ``--body-uncertainty none``."""
+    from ..estimation.body_uncertainty import DEFAULT_BODY_UNCERTAINTY
+    from ..estimation.impedance import identify_impedance
+    from ..estimation.inertia import impedance_with_body_uncertainty
+
+    if isinstance(prior, str) and prior == "none":
+        return identify_impedance(mech, motion).to_dict(mech, imposed, gravity, law=law)
+    prior = DEFAULT_BODY_UNCERTAINTY if prior is None else prior
+    imp, cov, _ = impedance_with_body_uncertainty(mech, motion, prior)
+    entry = imp.to_dict(mech, imposed, gravity, law=law)
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    iu = ((0, 0), (0, 1), (1, 1))
+
+    def sym(v):
+        m = np.zeros((2, 2))
+        for (i, j), x in zip(iu, v):
+            m[i, j] = m[j, i] = x
+        return m.tolist()
+
+    entry["stiffness_stderr_model"] = sym(se[:3])
+    entry["damping_stderr_model"] = sym(se[3:])
+    entry["stderr_model_note"] = ("the body model's part (first order in its declared uncertainty, the fit's response "
+                                  "to the inertial regressor); stiffness_stderr and damping_stderr are the fit's, "
+                                  "add in quadrature for the total")
+    return entry
 
 
 def _body_uncertainty(result, mech, motion, law, gravity, method, fraction):

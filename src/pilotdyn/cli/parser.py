@@ -80,6 +80,17 @@ def _positive_fraction(text: str) -> float:
     return value
 
 
+def _geometry_uncertainty(text: str):
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be SHOULDER_M,GRIP_M (e.g. 0.02,0.01), got {text!r}") from None
+    if len(values) != 2 or not all(np.isfinite(v) and 0.0 <= v < 0.2 for v in values) or not any(values):
+        raise argparse.ArgumentTypeError(f"must be two lengths in metres within 0 and 0.2, not both zero "
+                                         f"(SHOULDER_M,GRIP_M, e.g. 0.02,0.01), got {text!r}")
+    return tuple(values)
+
+
 def _rate(text: str) -> float:
     if text.lower() in ("off", "none"):
         return 0.0
@@ -309,6 +320,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "equilibrium preload (said in RESULT.json); 'shared' also estimates six co-contraction "
                         "moments shared by the records (needs more than 4 records to be determined and tested; "
                         "docs/identifiability.md)")
+    p.add_argument("--geometry-uncertainty", metavar="SHOULDER_M,GRIP_M", type=_geometry_uncertainty, default=None,
+                   help="standard deviations (m) of each coordinate of the shoulder centre and of the grip point "
+                        "along the hand, e.g. 0.02,0.01: propagated into every standard error (stderr_geometry; "
+                        "8 more reconstructions of the motion, one record; default: not propagated, "
+                        "docs/model-error.md)")
     _add_motion_options(p)
     _add_model_options(p)
     p.set_defaults(func=commands.cmd_identify)

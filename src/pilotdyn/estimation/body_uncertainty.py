@@ -27,7 +27,7 @@ import pinocchio as pin
 
 from ..model.mechanism import Mechanism
 
-__all__ = ["BODY_QUANTITIES", "DEFAULT_BODY_UNCERTAINTY", "MODEL_SENSITIVE", "STEP", "BodySensitivity",
+__all__ = ["GEOMETRY_QUANTITIES", "GeometrySensitivity", "moved_mechanism", "geometry_sensitivity", "BODY_QUANTITIES", "DEFAULT_BODY_UNCERTAINTY", "MODEL_SENSITIVE", "STEP", "BodySensitivity",
            "perturbed_mechanism", "body_sensitivity"]
 
 #: (body, quantity) pairs whose uncertainty is propagated
@@ -142,3 +142,117 @@ def body_sensitivity(estimate, mechanism: Mechanism, fraction: float,
     S = np.column_stack(cols)
     cov = fraction**2 * (S @ S.T)
     return BodySensitivity(quantities=tuple(quantities), sensitivity=S, fraction=float(fraction), covariance=cov)
+
+
+#: the cockpit geometry whose uncertainty ``--geometry-uncertainty`` propagates: the shoulder
+#: centre (seat frame x, y, z, m) and the grip point along the hand (wrist centre to handle, m)
+GEOMETRY_QUANTITIES = (("shoulder", "x"), ("shoulder", "y"), ("shoulder", "z"), ("grip", "offset"))
+
+
+def moved_mechanism(mechanism: Mechanism, shoulder=(0.0, 0.0, 0.0), grip: float = 0.0) -> Mechanism:
+    """The mechanism rebuilt with the shoulder centre and the grip point moved.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+        pilotdyn's own (it keeps its segments, cockpit and placement).
+    shoulder : array_like of shape (3,)
+        m, seat frame: added to the shoulder centre.
+    grip : float
+        m: added to the grip offset (wrist centre to handle point, along the hand).
+
+    Returns
+    -------
+    Mechanism
+        Placed again (:func:`pilotdyn.model.mechanism.build_mechanism`), as ``[model_error]``
+        places the true body; inertias those of the segments.
+
+    Raises
+    ------
+    PilotdynError
+        For an arm model without pilotdyn's segments and cockpit (an .osim model).
+    """
+    from dataclasses import replace
+
+    from ..errors import PilotdynError
+    from ..model.mechanism import build_mechanism
+
+    if mechanism.segments is None or mechanism.cockpit is None or mechanism.pose is None:
+        raise PilotdynError("--geometry-uncertainty needs pilotdyn's own arm model (a scenario or SUBJECT.toml), "
+                            "not an imported .osim model")
+    cockpit = replace(mechanism.cockpit, shoulder=np.asarray(mechanism.cockpit.shoulder, dtype=float)
+                      + np.asarray(shoulder, dtype=float))
+    return build_mechanism(mechanism.segments, cockpit, mechanism.pose.grip_offset + float(grip),
+                           mechanism.pose.grip_angle)
+
+
+@dataclass(frozen=True)
+class GeometrySensitivity:
+    """Sensitivities of the estimates to the cockpit geometry and its part of their errors.
+
+    Attributes
+    ----------
+    quantities : tuple of (str, str)
+        :data:`GEOMETRY_QUANTITIES`.
+    sigma : ndarray of shape (4,)
+        m, declared standard deviation of each.
+    sensitivity : ndarray of shape (n_p, 4)
+        d estimate / d quantity (parameter units per metre), central differences at +-1 sigma.
+    covariance : ndarray of shape (n_p, n_p)
+        ``S diag(sigma²) Sᵀ``.
+    """
+
+    quantities: tuple
+    sigma: np.ndarray
+    sensitivity: np.ndarray
+    covariance: np.ndarray
+
+    @property
+    def stderr(self) -> np.ndarray:
+        """The geometry's part of each standard error, shape (n_p,)."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    def to_dict(self, labels) -> dict:
+        """RESULT.json's ``geometry_uncertainty``: the sigmas and each parameter's sensitivity per cm."""
+        return {"method": "first order, central differences at +-1 sigma; the motion reconstructed again with "
+                          "each moved model (the kinematics change)",
+                "sigma_m": {f"{b}.{q}": float(s) for (b, q), s in zip(self.quantities, self.sigma)},
+                "sensitivity_per_cm": {lab: {f"{b}.{q}": float(0.01 * self.sensitivity[i, j])
+                                             for j, (b, q) in enumerate(self.quantities)}
+                                       for i, lab in enumerate(labels)}}
+
+
+def geometry_sensitivity(estimate, mechanism: Mechanism, shoulder_sigma: float, grip_sigma: float) -> GeometrySensitivity:
+    """Central-difference sensitivities of the estimates to the shoulder centre and the grip point.
+
+    Parameters
+    ----------
+    estimate : callable
+        ``estimate(mechanism) -> ndarray of shape (n_p,)``: the motion reconstructed with the
+        moved mechanism and the law identified (the geometry is kinematic: unlike the
+        inertias, it changes the motion).
+    mechanism : Mechanism
+        The nominal one (pilotdyn's).
+    shoulder_sigma : float
+        m, standard deviation of each coordinate of the shoulder centre.
+    grip_sigma : float
+        m, standard deviation of the grip offset.
+
+    Returns
+    -------
+    GeometrySensitivity
+    """
+    sigma = np.array([shoulder_sigma] * 3 + [grip_sigma], dtype=float)
+    cols = []
+    for j in range(4):
+        if sigma[j] == 0:
+            cols.append(np.zeros_like(np.asarray(estimate(mechanism), dtype=float)))
+            continue
+        d = np.zeros(4)
+        d[j] = sigma[j]
+        up = estimate(moved_mechanism(mechanism, d[:3], d[3]))
+        down = estimate(moved_mechanism(mechanism, -d[:3], -d[3]))
+        cols.append((np.asarray(up) - np.asarray(down)) / (2.0 * sigma[j]))
+    S = np.column_stack(cols)
+    return GeometrySensitivity(quantities=GEOMETRY_QUANTITIES, sigma=sigma, sensitivity=S,
+                               covariance=(S * sigma**2) @ S.T)

@@ -716,6 +716,9 @@ def format_impedance(entry: dict, indent: str = "  ") -> str:
             v, s = entry[key][i][j], entry[f"{key}_stderr"][i][j]
             label = f"{sym}[{names[i]}, {names[j]}]"
             line = f"{indent}  {label:<26}{v:>11.5g} ± {s:<9.2g} {unit:<10}"
+            model = entry.get(f"{key}_stderr_model")
+            if model is not None:
+                line += f" (body model ± {model[i][j]:.2g})"
             if err is not None:
                 line += f"  (imposed {entry['imposed'][key][i][j]:.5g}, {err[key][i][j]:+.3f} %)"
             lines.append(line)

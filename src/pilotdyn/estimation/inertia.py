@@ -38,7 +38,7 @@ import pinocchio as pin
 from ..model.mechanism import Mechanism
 from .body_uncertainty import BODY_QUANTITIES, perturbed_mechanism
 
-__all__ = ["prior_stderr", "INERTIA_MODES", "DETERMINED", "FACTOR_STEP", "InertialCombinations", "InertiaEstimate",
+__all__ = ["prior_stderr", "impedance_with_body_uncertainty", "INERTIA_MODES", "DETERMINED", "FACTOR_STEP", "InertialCombinations", "InertiaEstimate",
            "inertial_parameters", "factor_jacobian", "power_inertia_regressor", "reduced_inertia_regressor",
            "inertial_combinations", "map_fit", "inverse_gram"]
 
@@ -448,3 +448,47 @@ def _factor_derivative(residual, p, f, step):
         Am, bm = residual(f - e)
         cols.append(((Ap @ p - bp) - (Am @ p - bm)) / (2 * step))
     return np.column_stack(cols)
+
+
+def impedance_with_body_uncertainty(mechanism: Mechanism, motion, prior, trim: float = 1.0,
+                                    quantities=BODY_QUANTITIES):
+    """A record's impedance and the body model's part of its errors.
+
+    The impedance fitted to the forces of the body with factors ``f`` changes by
+    ``G J_f (f - 1)`` (``G`` the fit's response to the projected inertial regressor,
+    :attr:`pilotdyn.estimation.impedance.Impedance.response`; ``J_f``
+    :func:`factor_jacobian`), so the body model's covariance of
+    ``(K11, K12, K22, R11, R12, R22)`` is ``G J_f diag(prior²) J_fᵀ Gᵀ`` (first order; exact
+    in the masses and inertias for the fit's weights and instruments).
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+        The nominal arm on the collective.
+    motion : Motion
+        The record's motion (``q``, ``v``, ``a`` (n, 8), seat acceleration (n, 3), ``time``).
+    prior : float or ndarray of shape (n_b,)
+        Relative standard deviation of each factor.
+    trim : float
+        s, start-up discarded.
+    quantities : sequence of (str, str)
+
+    Returns
+    -------
+    impedance : Impedance
+        As :func:`pilotdyn.estimation.impedance.identify_impedance` gives it.
+    covariance : ndarray of shape (6, 6)
+        The body model's part, SI units squared.
+    sensitivity : ndarray of shape (6, n_b)
+        d impedance entry / d relative factor.
+    """
+    from .impedance import identify_impedance
+
+    keep = motion.time >= motion.time[0] + trim
+    phi = reduced_inertia_regressor(mechanism, motion.q[keep], motion.v[keep], motion.a[keep],
+                                    motion.seat_acceleration[keep])
+    forces = (phi @ inertial_parameters(mechanism)).T
+    imp = identify_impedance(mechanism, motion, trim=trim, extra=phi, forces=forces)
+    S = imp.response @ factor_jacobian(mechanism, quantities=quantities)
+    sd = np.broadcast_to(np.asarray(prior, dtype=float), (len(quantities),))
+    return imp, (S * sd**2) @ S.T, S

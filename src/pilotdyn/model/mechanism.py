@@ -75,6 +75,8 @@ class ArmPose:
         m, wrist centre to the handle axis.
     wrist_bend : float
         rad, angle between forearm and hand in the initial configuration.
+    grip_angle : float
+        rad, angle between the hand's long axis and the handle axis it was placed with.
     """
 
     shoulder: np.ndarray
@@ -88,6 +90,7 @@ class ArmPose:
     hinge_frame: np.ndarray
     grip_offset: float
     wrist_bend: float
+    grip_angle: float = GRIP_ANGLE
 
 
 def _unit(v: np.ndarray, what: str) -> np.ndarray:
@@ -187,7 +190,7 @@ def place_arm(segments: ArmSegments, cockpit: Cockpit, grip_offset: float | None
     bend = float(np.arccos(np.clip(x_f @ u_h, -1.0, 1.0)))
     return ArmPose(shoulder=S, elbow=E, wrist=W, handle=H, shoulder_frame=shoulder_frame,
                    elbow_frame=elbow_frame, wrist_frame=wrist_frame, grip_frame=grip_frame,
-                   hinge_frame=hinge_frame, grip_offset=d, wrist_bend=bend)
+                   hinge_frame=hinge_frame, grip_offset=d, wrist_bend=bend, grip_angle=float(grip_angle))
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,8 @@ def plot(argv):
     ax.set_xticks(x, labels, rotation=45, ha="right")
     ax.set_yscale("log")
     ax.set_ylabel("% of the imposed value")
-    ax.set_title(f"lvo-bias from several records, noise {runs[0][1]['level']} on every channel, "
+    levels = " / ".join(dict.fromkeys(str(d["level"]) for _, d in runs))
+    ax.set_title(f"lvo-bias from several records, noise {levels} on every channel, "
                  f"{runs[0][1]['seeds']} seeds (bars: mean |error|, black: mean standard error; "
                  "red: 5 % / 10 % targets)", fontsize=9)
     ax.legend(fontsize=8)

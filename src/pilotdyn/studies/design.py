@@ -300,9 +300,8 @@ def excitation_label(axes: str, weights) -> str:
 
 def _measured_covariance(scenario, excitation, mech, level, seed: int, progress=None):
     """Mean impedance covariance (6, 6) of ``DRAWS`` noisy draws of the scenario with ``excitation``,
-    by the several-record estimator (first order, instruments from the seat position, jackknife covariance)."""
+    by the several-record estimator (first order, instruments from the seat position; IV correlation)."""
     from ..estimation.impedance import seat_acceleration_from_position
-    from ..estimation.records import IMPEDANCE_BLOCKS
 
     sc = scenario.with_test(excitation=excitation)
     exact = run_scenario(sc, progress=progress, noise_level="none")
@@ -310,7 +309,10 @@ def _measured_covariance(scenario, excitation, mech, level, seed: int, progress=
     for d in range(DRAWS):
         noisy = apply_measurement_noise(exact, level, seed + 7919 * d, scenario.test.noise.cutoff, "all")
         motion = reconstruct(mech, noisy, gravity=exact.truth.gravity)
-        imp = identify_impedance(mech, motion, order="first", blocks=IMPEDANCE_BLOCKS, covariance="jackknife",
+        # the IV formula's correlation: the criterion trusts the covariance's correlations, and the
+        # jackknife's (30 blocks, 2 draws) led it to x-only excitation for every record, which
+        # measured badly (docs/identifiability.md); the stack itself uses the jackknife's
+        imp = identify_impedance(mech, motion, order="first",
                                  instrument_input=seat_acceleration_from_position(noisy.time, noisy.seat_position))
         covs.append(imp.covariance)
     return np.mean(covs, axis=0), exact

@@ -64,6 +64,8 @@ def test_import_estimates_the_clock_offset_and_the_mounting(short_set):
         assert s["mounting_error_deg"] > 5.0           # the metadata's mounting is far off ...
         assert np.degrees(miss) < 2.0, (name, np.degrees(miss), a)   # ... the estimate is not
         assert a["method"] == "kinematic" and a["uncertainty_deg"] > 0
+        # the clock offset's part is in it (the mounting re-estimated with the lag at +-sigma)
+        assert 0 < a["uncertainty_clock_deg"] <= a["uncertainty_deg"]
     assert report.heading_deg == pytest.approx(truth["heading_deg"], abs=1.5)
     assert report.gyro_bias and exp.source == "xsens"
 

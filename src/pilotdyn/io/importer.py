@@ -773,6 +773,7 @@ def import_with_report(metadata_path) -> tuple[Experiment, ImportReport]:
         lag = first.clock["estimate"]
         exp, report = _import_pass(meta, lag, estimate_clock=False)
         report.clock = dict(first.clock, applied=lag)
+        _with_clock_in_mounting(meta, lag, first.clock["stderr"], report)
         report.notes.append(f"clock offset estimated from the kinematic consistency of the "
                             f"collective and the gyroscopes: {1e3 * lag:+.2f} ms "
                             f"(standard error {1e3 * first.clock['stderr']:.2f} ms) added to the "
@@ -783,6 +784,24 @@ def import_with_report(metadata_path) -> tuple[Experiment, ImportReport]:
     exp, report = _import_pass(meta, shift, estimate_clock=False)
     report.clock = {"method": "none" if clock == "none" else "given", "applied": shift}
     return replace(exp, alignment=_declared(exp.alignment, meta)), report
+
+
+def _with_clock_in_mounting(meta, lag: float, stderr: float, report) -> None:
+    """The clock offset's uncertainty in each kinematic mounting's: the mounting estimated again
+    with the lag at ``+-stderr`` (two more passes), half the rotation between the two added in
+    quadrature to ``uncertainty_deg`` (its part ``uncertainty_clock_deg``). Measured on the
+    realistic MTx record: the mounting moved with the lag by more than its Gauss-Newton
+    standard error said (docs/measured.md)."""
+    kinematic = [n for n, a in report.alignment.items() if a.get("method") == "kinematic" and a.get("uncertainty_deg")]
+    if not kinematic or not stderr:
+        return
+    ends = [_import_pass(meta, lag + d, estimate_clock=False)[1].alignment for d in (stderr, -stderr)]
+    for name in kinematic:
+        a = report.alignment[name]
+        plus, minus = (Rotation.from_rotvec(np.radians(e[name]["rotation_deg"])) for e in ends)
+        part = 0.5 * float(np.degrees((plus.inv() * minus).magnitude()))
+        a["uncertainty_clock_deg"] = part
+        a["uncertainty_deg"] = math.hypot(a["uncertainty_deg"], part)
 
 
 def _declared(alignment: dict | None, meta: _Metadata) -> dict | None:

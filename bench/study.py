@@ -210,8 +210,9 @@ def main(argv=None) -> int:
     for r in runs:
         lines += [f"{r['workers']} worker(s): 1000 cases at this rate: about {r['wall'] * 1000 / n:.0f} s."]
     cores = len(os.sched_getaffinity(0))
-    if max(float(x) for x in load0.split(" / ")) > 0.5 * cores:
-        lines += ["", f"The load average before the runs ({load0}) was above half the {cores} cores: other work "
+    # the 1-minute average: the 5- and 15-minute ones still remember work that ended before the runs
+    if float(load0.split(" / ")[0]) > 0.5 * cores:
+        lines += ["", f"The 1-minute load average before the runs ({load0}) was above half the {cores} cores: other work "
                   "shared the machine, so the wall times and the speed-up are not the machine's."]
     lines += machine_lines(machine(), "bench/study.py", "; `--cases 1000 --workers 1,2` by default")
     text_md = "\n".join(lines)

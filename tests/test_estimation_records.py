@@ -55,6 +55,25 @@ def test_four_postures_determine_the_orthotropic_law(four_records):
     assert any("undetermined_combination" in f for f in one.flags)
 
 
+def test_the_body_models_part_covers_a_wrong_forearm(four_records):
+    """The estimator's body has a 10 % heavier forearm than the one that made the records: the
+    stack's own standard errors (exact motion) do not cover the error it makes, the propagated
+    body-model part (10 % on each inertial quantity, central differences) does."""
+    from pilotdyn.estimation.body_uncertainty import body_sensitivity, perturbed_mechanism
+
+    wrong = [perturbed_mechanism(m, {("forearm", "mass"): 1.10}) for _, _, m in four_records]
+    motions = [motion_from_truth(e) for _, e, _ in four_records]
+    g = gravity_vector(True)
+    res = identify_records(wrong, motions, "lvo-bias", g)
+    truth = four_records[0][1].truth.law
+    ref = np.array([truth.parameter_value(p) for p in res.parameters])
+    err = np.abs(res.values - ref)
+    assert np.any(err > 3 * res.stderr)                    # the fit alone is overconfident
+    sens = body_sensitivity(lambda ms: identify_records(ms, motions, "lvo-bias", g).values, wrong, 0.10)
+    total = np.hypot(res.stderr, sens.stderr)
+    assert np.all(err < 1.96 * total), dict(zip([p.label for p in res.parameters], (err / total).round(2)))
+
+
 def test_identify_several_files(tmp_path):
     import pilotdyn.io.scenario as sc
 
@@ -72,6 +91,16 @@ def test_identify_several_files(tmp_path):
     assert res["method"] == "impedance-stack" and len(res["records"]) == 2
     assert [p["name"] for p in res["parameters"]] == ["k", "r"] * 3
     assert "minimum-norm" in res["preload_assumption"]
+    # the body model's part (default --body-uncertainty 0.10) is in every standard error
+    assert res["body_uncertainty"]["fraction"] == 0.10
+    for p in res["parameters"]:
+        assert p["stderr"] == pytest.approx(np.hypot(p["stderr_fit"], p["stderr_model"]), rel=1e-9)
+        assert p["stderr_model"] > 0
+    out_none = tmp_path / "r_none.json"
+    assert main(["identify", *files, "--law", "lvi-bias", "-o", str(out_none), "--body-uncertainty", "none"]) == 0
+    res_none = json.loads(out_none.read_text())
+    assert "body_uncertainty" not in res_none and "stderr_model" not in res_none["parameters"][0]
+    assert [p["value"] for p in res_none["parameters"]] == [p["value"] for p in res["parameters"]]
     bad = tmp_path / "bad.json"
     assert main(["identify", files[0], str(tmp_path / "missing.h5"), "--law", "lvo", "-o", str(bad)]) == 2
     assert not bad.exists()

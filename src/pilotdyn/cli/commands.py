@@ -394,9 +394,12 @@ def _identify_records(args) -> int:
     res = identify_records(mechs, [rec.motion for rec in recs], args.law, gravity, inertia=inertia,
                            seat_positions=seats if all(p is not None for p in seats) else None,
                            cocontraction=args.cocontraction)
+    res, body = _records_body_uncertainty(res, mechs, recs, args, gravity, seats)
     imposed = [rec.experiment.truth.law if rec.experiment.truth is not None else None for rec in recs]
     truth = imposed if all(law is not None for law in imposed) else None
     out = res.to_dict(paths, truth, mechs, gravity)
+    if body is not None:
+        out["body_uncertainty"] = body.to_dict([p.label for p in res.parameters])
     out["provenance"] = {"experiments": [_provenance(args, p)["experiment"] for p in paths],
                          **{k: v for k, v in _provenance(args, paths[0]).items() if k != "experiment"}}
     write_json(args.output, out)
@@ -417,6 +420,43 @@ def _identify_records(args) -> int:
         print(res.inertia.combinations.summary())
     print(f"  assumption: {out['preload_assumption']}")
     return 0
+
+
+def _records_body_uncertainty(res, mechs, recs, args, gravity, seats):
+    """The body model's part of a several-record result's standard errors (issue 11, item 3).
+
+    With the inertia held nominal (``--inertia nominal``, the default) the stack is re-run with
+    every record's mechanism carrying the same perturbed body, each of the ten inertial
+    quantities moved by ±5 % in turn (central differences,
+    :func:`~pilotdyn.estimation.body_uncertainty.body_sensitivity`); the part is added in
+    quadrature (``stderr_fit``, ``stderr_model``) and ``model_sensitive`` flags the parameters
+    it dominates beyond 2 % of the value, as on one record. With ``--inertia estimate`` the
+    law's standard error is already the marginal posterior one, and with
+    ``--body-uncertainty none`` nothing is propagated: ``(res, None)``.
+    """
+    from dataclasses import replace
+
+    from ..estimation.body_uncertainty import DEFAULT_BODY_UNCERTAINTY, MODEL_SENSITIVE, body_sensitivity
+    from ..estimation.records import identify_records
+
+    if res.inertia is not None or args.body_uncertainty == "none":
+        return res, None
+    fraction = DEFAULT_BODY_UNCERTAINTY if args.body_uncertainty is None else float(args.body_uncertainty)
+    motions = [rec.motion for rec in recs]
+    seat = seats if all(p is not None for p in seats) else None
+
+    def estimate(mechanisms):
+        return identify_records(mechanisms, motions, args.law, gravity, seat_positions=seat,
+                                cocontraction=args.cocontraction).values
+
+    sens = body_sensitivity(estimate, mechs, fraction)
+    model = sens.stderr
+    fit = res.stderr
+    total = np.sqrt(fit**2 + model**2)
+    flags = tuple(tuple(f) + (("model_sensitive",) if model[i] > fit[i]
+                              and 1.96 * model[i] > MODEL_SENSITIVE * abs(res.values[i]) else ())
+                  for i, f in enumerate(res.flags))
+    return replace(res, stderr=total, flags=flags, stderr_parts={"fit": fit, "model": model}), sens
 
 
 def _inertia_prior(args):

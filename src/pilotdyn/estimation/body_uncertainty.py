@@ -121,9 +121,11 @@ def body_sensitivity(estimate, mechanism: Mechanism, fraction: float,
     ----------
     estimate : callable
         ``estimate(mechanism) -> ndarray of shape (n_p,)``: the identification re-run with a
-        perturbed mechanism (same motion, law and gravity).
-    mechanism : Mechanism
-        The nominal one.
+        perturbed mechanism (same motion, law and gravity); with a list of mechanisms,
+        ``estimate(list of Mechanism)``.
+    mechanism : Mechanism or list of Mechanism
+        The nominal one; several (one per record of one subject at several postures): each is
+        perturbed by the same factors, the same body in every record.
     fraction : float
         Relative standard deviation of every quantity.
     quantities : sequence of (str, str)
@@ -134,10 +136,15 @@ def body_sensitivity(estimate, mechanism: Mechanism, fraction: float,
     -------
     BodySensitivity
     """
+    def moved(factors):
+        if isinstance(mechanism, Mechanism):
+            return perturbed_mechanism(mechanism, factors)
+        return [perturbed_mechanism(m, factors) for m in mechanism]
+
     cols = []
     for key in quantities:
-        up = estimate(perturbed_mechanism(mechanism, {key: 1.0 + step}))
-        down = estimate(perturbed_mechanism(mechanism, {key: 1.0 - step}))
+        up = estimate(moved({key: 1.0 + step}))
+        down = estimate(moved({key: 1.0 - step}))
         cols.append((np.asarray(up) - np.asarray(down)) / (2.0 * step))
     S = np.column_stack(cols)
     cov = fraction**2 * (S @ S.T)

@@ -40,6 +40,7 @@ import pinocchio as pin
 
 from ..errors import PilotdynError
 from ..model.laws import JointLaw
+from ..model.dynamics import gravity_workspace
 from ..model.mechanism import COLLECTIVE, GRIP, N_LAW, Mechanism
 from ..progress import progress_bar
 
@@ -128,12 +129,9 @@ def reduced_configuration(mechanism: Mechanism, z: np.ndarray, data=None, cdata=
 def _static_force(mechanism, law, gravity, q, data, cdata):
     """Reduced static force ``Q_z = N_zᵀ(τ_law(q, 0) - G(q))`` at ``q``, N m, shape (2,)."""
     model = mechanism.model
-    saved = model.gravity.linear.copy()
-    try:
+    with gravity_workspace(model):
         model.gravity.linear = gravity
         G = pin.computeGeneralizedGravity(model, data, q).copy()
-    finally:
-        model.gravity.linear = saved
     tau = -G
     tau[:N_LAW] -= law.moment(q[:N_LAW], np.zeros(N_LAW))
     return tangent_map(mechanism, q, data, cdata).T @ tau
@@ -233,17 +231,16 @@ def reduced_forces(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.nda
     data = model.createData()
     cdata = mechanism.constraint.createData()
     out = np.empty((q.shape[0], 2))
-    saved = model.gravity.linear.copy()
     bar = progress_bar(float(q.shape[0]), progress, desc="impedance", unit="samples")
     try:
-        for i in range(q.shape[0]):
-            model.gravity.linear = -seat_acceleration[i]
-            tau = pin.rnea(model, data, q[i], v[i], a[i]).copy()
-            out[i] = tangent_map(mechanism, q[i], data, cdata).T @ tau
-            if bar is not None and (i + 1) % 1000 == 0:
-                bar.update(1000)
+        with gravity_workspace(model):
+            for i in range(q.shape[0]):
+                model.gravity.linear = -seat_acceleration[i]
+                tau = pin.rnea(model, data, q[i], v[i], a[i]).copy()
+                out[i] = tangent_map(mechanism, q[i], data, cdata).T @ tau
+                if bar is not None and (i + 1) % 1000 == 0:
+                    bar.update(1000)
     finally:
-        model.gravity.linear = saved
         if bar is not None:
             bar.close()
     return out
@@ -397,14 +394,11 @@ def _seat_input(mechanism: Mechanism) -> np.ndarray:
     data = model.createData()
     q0 = mechanism.q0()
     N = tangent_map(mechanism, q0)
-    saved = model.gravity.linear.copy()
     b = np.zeros((2, 3))
-    try:
+    with gravity_workspace(model):
         for j in range(3):
             model.gravity.linear = np.eye(3)[j]
             b[:, j] = N.T @ pin.computeGeneralizedGravity(model, data, q0)
-    finally:
-        model.gravity.linear = saved
     return b
 
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from ..model.dynamics import gravity_workspace
 from ..model.mechanism import Mechanism
 from .body_uncertainty import BODY_QUANTITIES, perturbed_mechanism
 
@@ -156,14 +157,11 @@ def power_inertia_regressor(mechanism: Mechanism, q, v, a, seat_acceleration, gr
     """
     model = mechanism.model
     data = model.createData()
-    saved = model.gravity.linear.copy()
     out = np.empty((q.shape[0], 10 * (model.njoints - 1)))
-    try:
+    with gravity_workspace(model):
         for i in range(q.shape[0]):
             model.gravity.linear = gravity - seat_acceleration[i]
             out[i] = v[i] @ pin.computeJointTorqueRegressor(model, data, q[i], v[i], a[i])
-    finally:
-        model.gravity.linear = saved
     return out
 
 
@@ -189,15 +187,12 @@ def reduced_inertia_regressor(mechanism: Mechanism, q, v, a, seat_acceleration) 
     model = mechanism.model
     data = model.createData()
     cdata = mechanism.constraint.createData()
-    saved = model.gravity.linear.copy()
     out = np.empty((2, q.shape[0], 10 * (model.njoints - 1)))
-    try:
+    with gravity_workspace(model):
         for i in range(q.shape[0]):
             model.gravity.linear = -seat_acceleration[i]
             Y = pin.computeJointTorqueRegressor(model, data, q[i], v[i], a[i])
             out[:, i] = tangent_map(mechanism, q[i], data, cdata).T @ Y
-    finally:
-        model.gravity.linear = saved
     return out
 
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from ..model.dynamics import gravity_workspace
 from ..model.mechanism import Mechanism
 
 __all__ = ["PowerBalance", "power_balance", "joint_power", "joint_power_rnea"]
@@ -138,13 +139,10 @@ def joint_power_rnea(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.n
     model = mechanism.model
     data = model.createData()
     out = np.empty(q.shape[0])
-    g = model.gravity.linear.copy()
-    try:
+    with gravity_workspace(model):
         for i in range(q.shape[0]):
             model.gravity.linear = gravity - seat_acceleration[i]
             out[i] = v[i] @ pin.rnea(model, data, q[i], v[i], a[i])
-    finally:
-        model.gravity.linear = g
     return out
 
 
@@ -177,9 +175,8 @@ def power_balance(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndar
     ek_rate = np.empty(n)
     vcom = np.empty((n, 3))
     acom = np.empty((n, 3))
-    saved = model.gravity.linear.copy()
-    model.gravity.linear = np.zeros(3)
-    try:
+    with gravity_workspace(model):
+        model.gravity.linear = np.zeros(3)
         for i in range(n):
             pin.centerOfMass(model, data, q[i], v[i], a[i])
             vcom[i] = data.vcom[0]
@@ -187,8 +184,6 @@ def power_balance(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndar
             ek[i] = 0.5 * v[i] @ pin.crba(model, data, q[i]) @ v[i]
             # d/dt of the relative kinetic energy: q̇ . (M q̈ + C q̇)
             ek_rate[i] = v[i] @ pin.rnea(model, data, q[i], v[i], a[i])
-    finally:
-        model.gravity.linear = saved
     mass = data.mass[0]
     vs, as_ = seat_velocity, seat_acceleration
     # absolute kinetic energy and its rate (Eq. 11): relative + transport terms

@@ -9,6 +9,8 @@ holds the initial configuration in static equilibrium (:func:`equilibrium_preloa
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
 import pinocchio as pin
 
@@ -38,6 +40,26 @@ def gravity_vector(on) -> np.ndarray:
     if isinstance(on, (bool, np.bool_)):
         return np.array([0.0, 0.0, -STANDARD_GRAVITY]) if on else np.zeros(3)
     return np.array(on, dtype=float).reshape(3)
+
+
+@contextmanager
+def gravity_workspace(model: pin.Model):
+    """Use ``model.gravity`` as a workspace inside a ``with`` block; restored on leaving it.
+
+    Pinocchio's RNEA and regressors take gravity from the model: loops that set it per sample
+    (``gravity - a_seat``) wrap themselves in this, so the mechanism leaves them unchanged
+    whatever fails.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        Its ``gravity.linear`` (m/s^2, world, shape (3,)) is saved on entry and put back on exit.
+    """
+    saved = model.gravity.linear.copy()
+    try:
+        yield model
+    finally:
+        model.gravity.linear = saved
 
 
 def gravity_on(gravity) -> bool:

@@ -326,26 +326,21 @@ def chain_bootstrap(experiment, result, route, gravity, draws: int = BOOTSTRAP_D
     kc, rc = collective_impedance(Kt, Rt)
     imp_truth = np.array([Kt[0, 0], Kt[0, 1], Kt[1, 1], Rt[0, 0], Rt[0, 1], Rt[1, 1], kc, rc])
     est, imp_est, clock_err, clock_se, seeds = [], [], [], [], []
-    bar = progress_bar(draws, progress, desc="chain bootstrap", unit="draw")
-    try:
-        with tempfile.TemporaryDirectory(prefix="pilotdyn-bootstrap-") as tmp:
-            for b in range(draws):
-                seed = SEED_BASE + b
-                exported = export_measured(sim, Path(tmp) / f"draw{b}", imp, seed=seed)
-                exp_b, report = import_with_report(exported.metadata)
-                mech_b = parse_body_model(exp_b.scenario, "the draw's scenario").build_mechanism()
-                motion = route_motion(mech_b, exp_b, route, gravity, overrides, progress=False)
-                est.append(METHODS[route.method](mech_b, motion, law.kind, gravity).law.values)
-                imp_est.append(_impedance_vector(identify_impedance(mech_b, motion)))
-                clock = report.clock or {}
-                clock_err.append(float(clock.get("applied", 0.0)) - exported.truth["clock_offset"])
-                clock_se.append(float(clock.get("stderr") or 0.0))
-                seeds.append(seed)
-                if bar is not None:
-                    bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
+    with (progress_bar(draws, progress, desc="chain bootstrap", unit="draw") as bar,
+          tempfile.TemporaryDirectory(prefix="pilotdyn-bootstrap-") as tmp):
+        for b in range(draws):
+            seed = SEED_BASE + b
+            exported = export_measured(sim, Path(tmp) / f"draw{b}", imp, seed=seed)
+            exp_b, report = import_with_report(exported.metadata)
+            mech_b = parse_body_model(exp_b.scenario, "the draw's scenario").build_mechanism()
+            motion = route_motion(mech_b, exp_b, route, gravity, overrides, progress=False)
+            est.append(METHODS[route.method](mech_b, motion, law.kind, gravity).law.values)
+            imp_est.append(_impedance_vector(identify_impedance(mech_b, motion)))
+            clock = report.clock or {}
+            clock_err.append(float(clock.get("applied", 0.0)) - exported.truth["clock_offset"])
+            clock_se.append(float(clock.get("stderr") or 0.0))
+            seeds.append(seed)
+            bar.update(1)
     return Bootstrap(truth=truth, estimates=np.array(est, dtype=float), impedance_truth=imp_truth,
                      impedance_estimates=np.array(imp_est, dtype=float), clock_errors=np.array(clock_err),
                      clock_stderr=np.array(clock_se), seeds=tuple(seeds))

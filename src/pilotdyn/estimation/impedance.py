@@ -231,18 +231,14 @@ def reduced_forces(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.nda
     data = model.createData()
     cdata = mechanism.constraint.createData()
     out = np.empty((q.shape[0], 2))
-    bar = progress_bar(float(q.shape[0]), progress, desc="impedance", unit="samples")
-    try:
-        with gravity_workspace(model):
-            for i in range(q.shape[0]):
-                model.gravity.linear = -seat_acceleration[i]
-                tau = pin.rnea(model, data, q[i], v[i], a[i]).copy()
-                out[i] = tangent_map(mechanism, q[i], data, cdata).T @ tau
-                if bar is not None and (i + 1) % 1000 == 0:
-                    bar.update(1000)
-    finally:
-        if bar is not None:
-            bar.close()
+    with (progress_bar(float(q.shape[0]), progress, desc="impedance", unit="samples") as bar,
+          gravity_workspace(model)):
+        for i in range(q.shape[0]):
+            model.gravity.linear = -seat_acceleration[i]
+            tau = pin.rnea(model, data, q[i], v[i], a[i]).copy()
+            out[i] = tangent_map(mechanism, q[i], data, cdata).T @ tau
+            if (i + 1) % 1000 == 0:
+                bar.update(1000)
     return out
 
 

@@ -283,21 +283,14 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
     # pivoting of the closure Jacobian at the initial configuration
     piv = qr(mechanism.closure_jacobian(mechanism.q0()), pivoting=True)[2]
     split = (np.sort(piv[:6]), np.sort(piv[6:]))
-    bar = progress_bar(float(time[-1]) - t0, progress, desc="reconstruct")
-    if bar is not None:
-        bar.set_description("reconstruct", refresh=False)
-    try:
+    with progress_bar(float(time[-1]) - t0, progress, desc="reconstruct") as bar:
         Q = _solve_coordinates(mechanism, w, residuals, coll, time, split, bar)
         everything = np.arange(time.size)
         pl, res_q, J, _, C = residuals(Q, everything)
         V, res_v = _solve_rates(kin, frames, pl, J, C, gyro, Wv_all, time, split)
         A, res_a = _solve_accelerations(kin, frames, pl, J, C, Q, V, acc_meas, Wa_all, time, split)
-        if bar is not None:
-            bar.n = float(time[-1]) - t0
-            bar.refresh()
-    finally:
-        if bar is not None:
-            bar.close()
+        bar.n = float(time[-1]) - t0
+        bar.refresh()
     fit = {"collective": float(np.sqrt(np.mean(res_q[:, 0] ** 2))),
            "position": float(np.sqrt(np.mean(res_q[:, [1, 2, 3, 7, 8, 9]] ** 2))),
            "orientation": float(np.sqrt(np.mean(res_q[:, [4, 5, 6, 10, 11, 12]] ** 2))),
@@ -366,9 +359,8 @@ def _solve_coordinates(mechanism, w, residuals, coll, time, split, bar):
         dq = _constrained_lsq(H, -np.einsum("nki,nk->ni", WJ, r), C, -phi, time, active, split)
         Q[active] = q + dq
         active = active[np.max(np.abs(dq), axis=1) >= 1e-10]
-        if bar is not None:
-            bar.n = (1.0 - active.size / n) * (float(time[-1]) - t0)
-            bar.refresh()
+        bar.n = (1.0 - active.size / n) * (float(time[-1]) - t0)
+        bar.refresh()
         if active.size == 0:
             return Q
     k = int(active[0])

@@ -21,6 +21,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..progress import NullBar, progress_bar
+
 __all__ = ["Input", "Propagation", "propagate", "alignment_inputs", "perturb_alignment",
            "propagate_alignment", "propagate_draws", "noise_draw", "propagate_noise", "DOMINATED"]
 
@@ -92,21 +94,21 @@ def propagate(estimate, inputs, progress=None) -> Propagation:
         ``input`` moved by ``delta`` (its unit).
     inputs : sequence of Input
         The uncertain inputs (independent; a zero ``sigma`` is skipped).
-    progress : ProgressBar, optional
-        Advanced by one per input.
+    progress : tqdm.tqdm or NullBar, optional
+        A bar of :func:`pilotdyn.progress.progress_bar`, advanced by one per input (default: none).
 
     Returns
     -------
     Propagation
     """
     inputs = tuple(i for i in inputs if i.sigma > 0)
+    progress = NullBar() if progress is None else progress
     deltas = []
     for inp in inputs:
         plus = np.asarray(estimate(inp, inp.sigma), dtype=float)
         minus = np.asarray(estimate(inp, -inp.sigma), dtype=float)
         deltas.append(0.5 * (plus - minus))
-        if progress is not None:
-            progress.update(1)
+        progress.update(1)
     D = np.array(deltas).reshape(len(inputs), -1)
     return Propagation(inputs=inputs, deltas=D, covariance=D.T @ D)
 
@@ -120,7 +122,8 @@ def propagate_draws(estimate, draws: int, progress=None) -> Propagation:
         ``estimate(b) -> ndarray of shape (n_y,)``: the pipeline re-run on draw ``b``.
     draws : int
         Number of draws (at least 2).
-    progress : ProgressBar, optional
+    progress : tqdm.tqdm or NullBar, optional
+        A bar of :func:`pilotdyn.progress.progress_bar`, advanced by one per draw (default: none).
 
     Returns
     -------
@@ -128,11 +131,11 @@ def propagate_draws(estimate, draws: int, progress=None) -> Propagation:
         ``deltas`` the draws about their mean over ``sqrt(draws - 1)``, so that
         ``covariance`` is their sample covariance; ``inputs`` empty.
     """
+    progress = NullBar() if progress is None else progress
     Y = []
     for b in range(draws):
         Y.append(np.asarray(estimate(b), dtype=float))
-        if progress is not None:
-            progress.update(1)
+        progress.update(1)
     Y = np.array(Y)
     D = (Y - Y.mean(axis=0)) / np.sqrt(max(draws - 1, 1))
     return Propagation(inputs=(), deltas=D, covariance=D.T @ D)
@@ -271,7 +274,6 @@ def propagate_alignment(mechanism, experiment, route, law: str, gravity, overrid
     Propagation
         Outputs: the law's parameter values (its units), in the law's order.
     """
-    from ..progress import progress_bar
     from .identification import METHODS
     from .route import route_motion
 
@@ -282,12 +284,8 @@ def propagate_alignment(mechanism, experiment, route, law: str, gravity, overrid
         motion = route_motion(mechanism, exp, route, gravity, overrides, progress=False)
         return METHODS[route.method](mechanism, motion, law, gravity).law.values
 
-    bar = progress_bar(len(inputs), progress, desc="alignment uncertainty", unit="input")
-    try:
+    with progress_bar(len(inputs), progress, desc="alignment uncertainty", unit="input") as bar:
         return propagate(estimate, inputs, progress=bar)
-    finally:
-        if bar is not None:
-            bar.close()
 
 
 def propagate_noise(mechanism, experiment, route, law: str, gravity, draws: int = 10, overrides=None,
@@ -318,7 +316,6 @@ def propagate_noise(mechanism, experiment, route, law: str, gravity, draws: int 
     -------
     Propagation
     """
-    from ..progress import progress_bar
     from .identification import METHODS
     from .route import route_motion
 
@@ -326,9 +323,5 @@ def propagate_noise(mechanism, experiment, route, law: str, gravity, draws: int 
         motion = route_motion(mechanism, noise_draw(experiment, b), route, gravity, overrides, progress=False)
         return METHODS[route.method](mechanism, motion, law, gravity).law.values
 
-    bar = progress_bar(draws, progress, desc="sensor-noise draws", unit="draw")
-    try:
+    with progress_bar(draws, progress, desc="sensor-noise draws", unit="draw") as bar:
         return propagate_draws(estimate, draws, progress=bar)
-    finally:
-        if bar is not None:
-            bar.close()

@@ -522,12 +522,8 @@ def simulate_arm_osim(path, duration: float, sample_rate: float, accuracy: float
     coll = model.getJointSet().get(collective).get_coordinates(0)
     seat_body = model.getGround() if seat == "ground" else model.getBodySet().get(seat)
     time = np.arange(int(round(duration * sample_rate)) + 1) / sample_rate
-    bar = progress_bar(duration, progress)
-    try:
+    with progress_bar(duration, progress) as bar:
         out, ch = _integrate(osim, model, state, time, accuracy, seat_body, coll, imus, bar)
-    finally:
-        if bar is not None:
-            bar.close()
     channels = {name: ImuChannels(position=c["p"], orientation=quaternion_wxyz(c["R"]),
                                   specific_force=c["f"], angular_velocity=c["w"]) for name, c in ch.items()}
     return Experiment(time=time, seat_position=out["seat_p"], seat_acceleration=out["seat_a"],
@@ -552,7 +548,7 @@ def _rotation_matrix(X) -> np.ndarray:
 
 def _integrate(osim, model, state, time, accuracy, seat_body, coll, imus, bar):
     """OpenSim's ``Manager`` run from ``state`` over ``time`` (s), the channels at each sample
-    (``bar``: a progress bar to advance, or None).
+    (``bar``: the progress bar to advance, :func:`pilotdyn.progress.progress_bar`'s).
 
     Returns
     -------
@@ -589,9 +585,8 @@ def _integrate(osim, model, state, time, accuracy, seat_body, coll, imus, bar):
             c["R"][i] = _rotation_matrix(X)
             c["f"][i] = vec3(imu.getOutput("accelerometer_signal")).getValue(state).to_numpy()
             c["w"][i] = vec3(imu.getOutput("gyroscope_signal")).getValue(state).to_numpy()
-        if bar is not None:
-            bar.n = float(t)
-            bar.refresh()
+        bar.n = float(t)
+        bar.refresh()
     return out, ch
 
 

@@ -200,47 +200,45 @@ def candidates(scenario, kind: str, place_pilot_check: bool = True, progress=Non
     grid = [(np.deg2rad(e), np.asarray(c0.hinge, dtype=float) + np.asarray(d)) for e in ELEVATIONS_DEG
             for d in HINGE_OFFSETS]
     out = []
-    bar = progress_bar(len(grid), progress, "candidate postures", "posture")
-    for elevation, hinge in grid:
-        if bar is not None:
+    with progress_bar(len(grid), progress, "candidate postures", "posture") as bar:
+        for elevation, hinge in grid:
             bar.update(1)
-        coll = replace(c0, elevation=float(elevation), hinge=hinge)
-        tables = {k: json.loads(json.dumps(doc[k])) for k in ("subject", "arm", "cockpit") if k in doc}
-        tables.setdefault("cockpit", {})
-        tables["cockpit"]["collective"] = {**tables["cockpit"].get("collective", {}),
-                                           "hinge": [float(x) for x in hinge],
-                                           "elevation_deg": round(float(np.rad2deg(elevation)), 9)}
-        note = ""
-        try:
-            cockpit = replace(model.cockpit, collective=coll)
-            if placed:
-                placement = place_pilot(pilot, replace(FullCockpit(), collective=coll),
-                                        grip_angle=model.grip_angle)
-                left = [n for n in placement.at_limit if n.startswith("left_")]
-                if left:
-                    continue
-                placed_doc = tomllib.loads(subject_toml(placement))
-                tables = {k: placed_doc[k] for k in ("subject", "arm", "cockpit")}
-                from ..model.cockpit import Cockpit
+            coll = replace(c0, elevation=float(elevation), hinge=hinge)
+            tables = {k: json.loads(json.dumps(doc[k])) for k in ("subject", "arm", "cockpit") if k in doc}
+            tables.setdefault("cockpit", {})
+            tables["cockpit"]["collective"] = {**tables["cockpit"].get("collective", {}),
+                                               "hinge": [float(x) for x in hinge],
+                                               "elevation_deg": round(float(np.rad2deg(elevation)), 9)}
+            note = ""
+            try:
+                cockpit = replace(model.cockpit, collective=coll)
+                if placed:
+                    placement = place_pilot(pilot, replace(FullCockpit(), collective=coll),
+                                            grip_angle=model.grip_angle)
+                    left = [n for n in placement.at_limit if n.startswith("left_")]
+                    if left:
+                        continue
+                    placed_doc = tomllib.loads(subject_toml(placement))
+                    tables = {k: placed_doc[k] for k in ("subject", "arm", "cockpit")}
+                    from ..model.cockpit import Cockpit
 
-                cockpit = Cockpit(shoulder=np.asarray(placed_doc["cockpit"]["shoulder"]),
-                                  elbow_hint=np.asarray(placed_doc["cockpit"]["elbow_hint"]), collective=coll)
-                note = "pilot placed again (place_pilot)"
-            grip_offset = tables.get("arm", {}).get("grip_offset", model.grip_offset)
-            sc = replace(scenario, model=replace(model, cockpit=cockpit, grip_offset=grip_offset))
-            mech = sc.model.build_mechanism()
-        except (ConfigurationError, PilotdynError):
-            continue
-        elbow, wrist = _angles(mech)
-        if not (20.0 <= elbow <= 140.0 and wrist <= 70.0):              # elbow flexion, wrist bend
-            continue
-        A, known, _ = impedance_design(mech, kind, g)
-        law = imposed_law(mech, _law_as(test.law, kind), g)
-        K, R, _ = impedance_of_law(mech, law, g)
-        iu = np.triu_indices(2)
-        out.append(Candidate(float(elevation), hinge, sc, tables, A, known, np.r_[K[iu], R[iu]], elbow, wrist, note))
-    if bar is not None:
-        bar.close()
+                    cockpit = Cockpit(shoulder=np.asarray(placed_doc["cockpit"]["shoulder"]),
+                                      elbow_hint=np.asarray(placed_doc["cockpit"]["elbow_hint"]), collective=coll)
+                    note = "pilot placed again (place_pilot)"
+                grip_offset = tables.get("arm", {}).get("grip_offset", model.grip_offset)
+                sc = replace(scenario, model=replace(model, cockpit=cockpit, grip_offset=grip_offset))
+                mech = sc.model.build_mechanism()
+            except (ConfigurationError, PilotdynError):
+                continue
+            elbow, wrist = _angles(mech)
+            if not (20.0 <= elbow <= 140.0 and wrist <= 70.0):              # elbow flexion, wrist bend
+                continue
+            A, known, _ = impedance_design(mech, kind, g)
+            law = imposed_law(mech, _law_as(test.law, kind), g)
+            K, R, _ = impedance_of_law(mech, law, g)
+            iu = np.triu_indices(2)
+            out.append(Candidate(float(elevation), hinge, sc, tables, A, known, np.r_[K[iu], R[iu]], elbow, wrist,
+                                 note))
     if not out:
         raise PilotdynError("no reachable and plausible collective position around the scenario's")
     return out

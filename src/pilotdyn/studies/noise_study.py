@@ -309,7 +309,7 @@ def run_noise_study(level, seeds=20, duration: float | None = None, preload: str
     -------
     NoiseStudyResult
     """
-    import sys
+    from ..progress import progress_bar
 
     seed_list = tuple(range(int(seeds))) if np.isscalar(seeds) else tuple(int(s) for s in seeds)
     if not seed_list:
@@ -322,31 +322,20 @@ def run_noise_study(level, seeds=20, duration: float | None = None, preload: str
     mech = scenario.model.build_mechanism()
     exact = run_scenario(scenario, progress=False, noise_level="none")
     workers = max(1, min(os.cpu_count() or 1, len(seed_list))) if workers is None else int(workers)
-    if progress is None:
-        progress = sys.stderr.isatty()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(seed_list), unit="seed", desc=f"noise {level}", leave=False, file=sys.stderr)
     results = []
-    try:
+    with progress_bar(len(seed_list), progress, desc=f"noise {level}", unit="seed") as bar:
         if workers == 1:
             _init_worker(mech, exact, level, law, preload, weights, channels, rate_crossover_hz)
             for s in seed_list:
                 results.append(_run_seed(s))
-                if bar is not None:
-                    bar.update(1)
+                bar.update(1)
         else:
             with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
                                      initargs=(mech, exact, level, law, preload, weights, channels,
                                                rate_crossover_hz)) as pool:
                 for r in pool.map(_run_seed, seed_list):
                     results.append(r)
-                    if bar is not None:
-                        bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
+                    bar.update(1)
     return NoiseStudyResult(name=name, title=title or f"Noisy study, level {level}", level=level,
                             epsilon=eps, seeds=seed_list, duration=scenario.test.duration, preload=preload,
                             weights=weights, rows=_statistics(results, level), per_seed=tuple(results),

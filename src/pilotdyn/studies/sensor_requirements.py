@@ -201,9 +201,8 @@ def sensor_requirements(scenario, kind: str, duration: float = 10.0, seeds: int 
     exact = parameter_errors(base, exp, kind, g)
     params = list(exact)
     errors, needed = {}, {p: {} for p in params}
-    bar = progress_bar(sum(len(v[0]) for v in FAMILIES.values()) * seeds, progress, desc="sensor requirements",
-                       unit="run")
-    try:
+    with progress_bar(sum(len(v[0]) for v in FAMILIES.values()) * seeds, progress, desc="sensor requirements",
+                      unit="run") as bar:
         for fam, (levels, _) in FAMILIES.items():
             errors[fam] = []
             ok = {p: True for p in params}
@@ -221,11 +220,7 @@ def sensor_requirements(scenario, kind: str, duration: float = 10.0, seeds: int 
                         needed[p][fam] = lv
                     else:
                         ok[p] = False
-                if bar is not None:
-                    bar.update(seeds)
-    finally:
-        if bar is not None:
-            bar.close()
+                bar.update(seeds)
     return SensorRequirements(levels={f: v[0] for f, v in FAMILIES.items()},
                               units={f: v[1] for f, v in FAMILIES.items()}, errors=errors, needed=needed,
                               duration=float(duration), seeds=int(seeds))

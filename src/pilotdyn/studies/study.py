@@ -963,8 +963,7 @@ def _run_on_dask(study, tasks, parts: Path, workers, scheduler, progress, batch,
             ran += len(done)
             if len(pending) >= batch or time.monotonic() - last_flush[0] > flush_seconds:
                 flush()
-            if bar is not None:
-                bar.update(len(done))
+            bar.update(len(done))
         flush()
     except (KeyboardInterrupt, Terminated):
         flush()
@@ -974,8 +973,7 @@ def _run_on_dask(study, tasks, parts: Path, workers, scheduler, progress, batch,
         raise StudyError(f"lost the Dask scheduler after {ran} case(s) ({exc}); rerun the same command to "
                          f"finish") from None
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
         try:
             client.close()
             if cluster is not None:

@@ -494,16 +494,11 @@ def compare_laws(records: list[Record], kinds=None, folds: int = 5, resimulate: 
     ref_corr = _motion_correlation(ref_resid, q, v)
 
     scores = []
-    bar = progress_bar(len(kinds), progress)
-    try:
+    with progress_bar(len(kinds), progress) as bar:
         for kind in kinds:
             scores.append(_score(kind, mechanisms, records, q, v, pj, block, blocks_of_record, folds,
                                  resimulate, scale_pj, R, n_eff))
-            if bar is not None:
-                bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
+            bar.update(1)
 
     if imposed is not None:
         from dataclasses import replace

@@ -269,3 +269,25 @@ def test_a_failed_inverse_kinematics_is_a_reconstruction_error():
     with pytest.raises(ReconstructionError, match="did not converge") as info:
         solve_redundant(task, np.array([0.3, 0.0]), np.array([0.0]), np.eye(2), max_iter=5)
     assert not isinstance(info.value, ExperimentFileError)
+
+
+def test_stacked_small_solves_match_lapack():
+    """The reconstruction's vectorised elimination (partial pivoting) against LAPACK, system by
+    system: systems needing no exchange, the same exchange, or each its own; a singular one."""
+    from pilotdyn.estimation.reconstruction import _inverse_3x3, _solve_stack
+
+    rng = np.random.default_rng(4)
+    B = rng.standard_normal((300, 6, 3))
+    base = np.linalg.qr(rng.standard_normal((6, 6)))[0]
+    for A in (base + 0.01 * rng.standard_normal((300, 6, 6)),      # nearby systems: one pivot order
+              base[[3, 1, 5, 0, 2, 4]][None] + 0.0 * B[:, :, :1],  # every system the same exchanges
+              rng.standard_normal((300, 6, 6))):                   # each its own exchanges
+        ref = np.linalg.solve(A, B)
+        assert np.allclose(_solve_stack(A, B), ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+    singular = rng.standard_normal((4, 6, 6))
+    singular[2, :, 1] = 0.0
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve_stack(singular, B[:4])
+    S = rng.standard_normal((50, 3, 3))
+    S = S @ np.swapaxes(S, 1, 2) + 1e-3 * np.eye(3)
+    assert np.allclose(_inverse_3x3(S) @ S, np.eye(3), rtol=0, atol=1e-9)

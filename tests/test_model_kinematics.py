@@ -70,3 +70,29 @@ def test_closure_residuals_of_many_configurations_match_pinocchio_per_sample():
     assert np.abs(ref).max() > 1e-2
     np.testing.assert_allclose(closure_residuals(mech, q), ref, rtol=0, atol=1e-13)
     np.testing.assert_allclose(closure_residuals(mech, mech.q0()), 0.0, atol=1e-14)
+
+
+def test_closure_drift_is_the_derivative_of_pinocchios_constraint_jacobian(setup):
+    """J̇ q̇ of the grasp's weld against a Richardson-extrapolated central difference of
+    Pinocchio's ``RigidConstraintModel.jacobian`` along q̇ (fourth order: within 1e-12 here)."""
+    mech, _ = setup
+    kin = BatchKinematics(mech)
+    model, data, cdata = mech.model, mech.model.createData(), mech.constraint.createData()
+    rng = np.random.default_rng(3)
+    Q = mech.q0() + 0.3 * rng.standard_normal((5, 8))
+    V = rng.standard_normal((5, 8))
+    got = kin.closure_drift(kin.placements(Q), V)
+
+    def jac(q):
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        mech.constraint.calc(model, data, cdata)
+        return mech.constraint.jacobian(model, data, cdata)
+
+    for k in range(Q.shape[0]):
+        def d(h):
+            return (jac(Q[k] + h * V[k]) - jac(Q[k] - h * V[k])) @ V[k] / (2 * h)
+        ref = (4 * d(5e-4) - d(1e-3)) / 3
+        assert np.allclose(got[k], ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
+        # and not a vanishing term: the drift is of the order of |J| |q̇|^2
+        assert np.max(np.abs(ref)) > 1e-2

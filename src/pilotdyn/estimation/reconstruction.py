@@ -303,7 +303,8 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
 def _rate_and_acceleration_weights(w: ReconstructionWeights, rot_meas: list) -> tuple:
     """Inverse covariances (n, 6, 6) of the gyroscopes and of the relative accelerations in world
     axes, per sample: ``R diag(w) R^T`` and ``(R diag(1/w) R^T + diag(seat variance))^-1``, with
-    ``R`` the measured orientation (the model's differs from it by the noise only)."""
+    ``R`` the measured orientation (the model's differs from it by the noise only). Without a
+    seat variance (an exact seat accelerometer) the second is ``R diag(w) R^T`` too."""
     n = rot_meas[0].shape[0]
     w_gyro, w_acc = w.per_axis("angular_velocity"), w.per_axis("acceleration")
     seat_var = 1.0 / w.per_axis("seat_acceleration")  # zero for an exact seat accelerometer
@@ -311,10 +312,32 @@ def _rate_and_acceleration_weights(w: ReconstructionWeights, rot_meas: list) -> 
     Wa_all = np.zeros((n, 6, 6))
     for i in range(len(IMUS)):
         R = rot_meas[i]
-        Wv_all[:, 3 * i:3 * i + 3, 3 * i:3 * i + 3] = np.einsum("nij,j,nkj->nik", R, w_gyro[i], R)
-        cov = np.einsum("nij,j,nkj->nik", R, 1.0 / w_acc[i], R) + np.diag(seat_var)
-        Wa_all[:, 3 * i:3 * i + 3, 3 * i:3 * i + 3] = np.linalg.inv(cov)
+        Rt = np.swapaxes(R, 1, 2)
+        Wv_all[:, 3 * i:3 * i + 3, 3 * i:3 * i + 3] = (R * w_gyro[i]) @ Rt
+        if np.any(seat_var > 0.0):
+            Wa_all[:, 3 * i:3 * i + 3, 3 * i:3 * i + 3] = _inverse_3x3((R / w_acc[i]) @ Rt + np.diag(seat_var))
+        else:
+            Wa_all[:, 3 * i:3 * i + 3, 3 * i:3 * i + 3] = (R * w_acc[i]) @ Rt
     return Wv_all, Wa_all
+
+
+def _inverse_3x3(M: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of 3 × 3 matrices (n, 3, 3), by their adjugates (the covariances of
+    :func:`_rate_and_acceleration_weights`: symmetric positive definite, condition number at
+    most about 1e6 by the weights' floor)."""
+    a = M
+    adj = np.empty_like(M)
+    adj[:, 0, 0] = a[:, 1, 1] * a[:, 2, 2] - a[:, 1, 2] * a[:, 2, 1]
+    adj[:, 0, 1] = a[:, 0, 2] * a[:, 2, 1] - a[:, 0, 1] * a[:, 2, 2]
+    adj[:, 0, 2] = a[:, 0, 1] * a[:, 1, 2] - a[:, 0, 2] * a[:, 1, 1]
+    adj[:, 1, 0] = a[:, 1, 2] * a[:, 2, 0] - a[:, 1, 0] * a[:, 2, 2]
+    adj[:, 1, 1] = a[:, 0, 0] * a[:, 2, 2] - a[:, 0, 2] * a[:, 2, 0]
+    adj[:, 1, 2] = a[:, 0, 2] * a[:, 1, 0] - a[:, 0, 0] * a[:, 1, 2]
+    adj[:, 2, 0] = a[:, 1, 0] * a[:, 2, 1] - a[:, 1, 1] * a[:, 2, 0]
+    adj[:, 2, 1] = a[:, 0, 1] * a[:, 2, 0] - a[:, 0, 0] * a[:, 2, 1]
+    adj[:, 2, 2] = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
+    det = a[:, 0, 0] * adj[:, 0, 0] + a[:, 0, 1] * adj[:, 1, 0] + a[:, 0, 2] * adj[:, 2, 0]
+    return adj / det[:, None, None]
 
 
 def _driving_residuals(kin, frames, coll, rel_pos, rot_meas, q, rows):
@@ -331,7 +354,7 @@ def _driving_residuals(kin, frames, coll, rel_pos, rot_meas, q, rows):
     for i, (joint, local) in enumerate(frames):
         row = 1 + 6 * i
         Rf, pf = kin.frame_placement(pl, joint, local)
-        J[:, row:row + 6] = kin.point_jacobian(pl, joint, pf)
+        kin.point_jacobian(pl, joint, pf, out=J[:, row:row + 6])
         r[:, row:row + 3] = pf - rel_pos[rows, 3 * i:3 * i + 3]
         r[:, row + 3:row + 6] = log3(Rf @ np.swapaxes(rot_meas[i][rows], 1, 2))[0]
     phi, C = kin.closure(pl)
@@ -396,7 +419,7 @@ def _solve_accelerations(kin, frames, pl, J, C, Q, V, acc_meas, Wa_all, time, sp
     Jp = np.concatenate([J[:, 1:4], J[:, 7:10]], axis=1)
     drift = np.concatenate([kin.point_drift(pl, joint, kin.frame_placement(pl, joint, local)[1], V)
                             for joint, local in frames], axis=1)
-    cdrift = _closure_drift_batch(kin, Q, V)
+    cdrift = kin.closure_drift(pl, V)
     WJp = Wa_all @ Jp
     A = _constrained_lsq(np.swapaxes(Jp, 1, 2) @ WJp, np.einsum("nki,nk->ni", WJp, acc_meas - drift),
                          C, -cdrift, time, everything, split)
@@ -418,7 +441,7 @@ def _constrained_lsq(H, g, C, c, time, rows, split):
     dep, ind = split
     m, nq = g.shape
     try:
-        sol = np.linalg.solve(C[:, :, dep], np.concatenate([c[:, :, None], C[:, :, ind]], axis=2))
+        sol = _solve_stack(C[:, :, dep], np.concatenate([c[:, :, None], C[:, :, ind]], axis=2))
     except np.linalg.LinAlgError:
         return _kkt_elimination(H, g, C, c, time, rows)
     xp = np.zeros((m, nq))
@@ -435,6 +458,50 @@ def _constrained_lsq(H, g, C, c, time, rows, split):
     y0 = (Hr[:, 1, 1] * gr[:, 0] - Hr[:, 0, 1] * gr[:, 1]) / det
     y1 = (Hr[:, 0, 0] * gr[:, 1] - Hr[:, 1, 0] * gr[:, 0]) / det
     return xp + N[:, :, 0] * y0[:, None] + N[:, :, 1] * y1[:, None]
+
+
+def _solve_stack(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A^-1 B`` for a stack of small systems: A (m, n, n), B (m, n, k); returns (m, n, k).
+
+    Gaussian elimination with partial pivoting, as LAPACK's ``gesv`` (the same pivots, the
+    same factors up to round-off), run over all systems at once with the samples last: n
+    vectorised pivot steps instead of m LAPACK calls (about 1.7 µs each for 6 × 6, ten times
+    the vectorised cost for 6 001 of them). Rows are exchanged for the systems that need it
+    only (all of them at once when they all take the same pivot, as along one record).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If a pivot is exactly zero (a singular system), as :func:`numpy.linalg.solve`.
+    """
+    m, n, _ = A.shape
+    k = B.shape[2]
+    M = np.empty((n, n + k, m))                      # [A | B], row, column, system
+    M[:, :n] = np.moveaxis(A, 0, -1)
+    M[:, n:] = np.moveaxis(B, 0, -1)
+    for j in range(n):
+        p = j + np.argmax(np.abs(M[j:, j]), axis=0)
+        if p[0] != j and np.all(p == p[0]):          # one exchange for every system
+            M[[j, p[0]]] = M[[p[0], j]]
+        else:
+            swap = np.flatnonzero(p != j)
+            if swap.size:
+                pj = p[swap]
+                row = M[j][:, swap]                  # (n + k, s), a copy
+                M[j][:, swap] = M[pj, :, swap].T
+                M[pj, :, swap] = row.T
+        pivot = M[j, j]
+        if not np.all(pivot != 0.0):
+            raise np.linalg.LinAlgError("singular matrix")
+        if j + 1 < n:
+            M[j + 1:, j + 1:] -= (M[j + 1:, j] / pivot)[:, None, :] * M[j, None, j + 1:]
+    X = np.empty((n, k, m))
+    for i in range(n - 1, -1, -1):
+        acc = M[i, n:].copy()
+        for j in range(i + 1, n):
+            acc -= M[i, j] * X[j]
+        X[i] = acc / M[i, i]
+    return np.moveaxis(X, -1, 0)
 
 
 def _kkt_elimination(H, g, C, c, time, rows):
@@ -483,18 +550,6 @@ def _kkt_elimination(H, g, C, c, time, rows):
         i = int(rows[np.flatnonzero(~np.all(np.isfinite(x), axis=0))[0]])
         raise ReconstructionError(f"kinematic inversion is singular at sample {i} (t = {time[i]:.3f} s)")
     return x[:nq].T
-
-
-def _closure_drift_batch(kin: BatchKinematics, q: np.ndarray, v: np.ndarray, eps: float = 1e-6) -> np.ndarray:
-    """:func:`_closure_drift` for a stack of states: ``J̇ q̇`` (n, 6) by the same central difference."""
-    speed = np.max(np.abs(v), axis=1)
-    moving = speed > 0.0
-    h = np.where(moving, eps / np.where(moving, speed, 1.0), 0.0)[:, None]
-    _, jp = kin.closure(kin.placements(q + h * v))
-    _, jm = kin.closure(kin.placements(q - h * v))
-    out = np.einsum("nij,nj->ni", jp - jm, v) / np.where(moving, 2.0 * h[:, 0], 1.0)[:, None]
-    out[~moving] = 0.0
-    return out
 
 
 def _closure_drift(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, data, cdata,

@@ -203,7 +203,8 @@ class BatchKinematics:
         f = self.model.frames[fid]
         return int(f.parentJoint), (np.array(f.placement.rotation), np.array(f.placement.translation))
 
-    def point_jacobian(self, pl: Placements, joint: int, point: np.ndarray) -> np.ndarray:
+    def point_jacobian(self, pl: Placements, joint: int, point: np.ndarray,
+                       out: np.ndarray | None = None) -> np.ndarray:
         """Jacobian of a point fixed to ``joint``, world axes (Pinocchio's ``LOCAL_WORLD_ALIGNED``).
 
         Parameters
@@ -213,6 +214,8 @@ class BatchKinematics:
             The joint the point moves with.
         point : ndarray of shape (n, 3)
             m, world position of the point.
+        out : ndarray of shape (n, 6, nq), optional
+            Written in place (a view into a larger Jacobian, say); every entry is set.
 
         Returns
         -------
@@ -220,7 +223,11 @@ class BatchKinematics:
             Rows: linear velocity (m/s per rad/s), then angular velocity, world axes.
         """
         n = point.shape[0]
-        J = np.zeros((n, 6, self.nq))
+        if out is None:
+            J = np.zeros((n, 6, self.nq))
+        else:
+            J = out
+            J[...] = 0.0
         for j in self.support[joint]:
             col = self.idx_q[j]
             z = pl.axis[j]
@@ -245,6 +252,12 @@ class BatchKinematics:
         ndarray of shape (n, 3)
             m/s^2, world axes.
         """
+        return self._point_motion(pl, joint, point, v)[0]
+
+    def _point_motion(self, pl: Placements, joint: int, point: np.ndarray, v: np.ndarray) -> tuple:
+        """Of a point fixed to ``joint`` at rates ``v``: its acceleration at ``q̈ = 0`` (m/s^2),
+        the body's angular acceleration at ``q̈ = 0`` (rad/s^2), the point's velocity (m/s) and the
+        body's angular velocity (rad/s), each (n, 3), world axes."""
         chain = self.support[joint]
         n = point.shape[0]
         omega = np.zeros((n, 3))          # angular velocity of the body before joint j
@@ -258,35 +271,81 @@ class BatchKinematics:
             vel_origin[j] = o
             vel_point += _cross(pl.axis[j], point - pl.p[j]) * v[:, self.idx_q[j], None]
         acc = np.zeros((n, 3))
+        alpha = np.zeros((n, 3))
         for j in chain:
             z = pl.axis[j]
             qd = v[:, self.idx_q[j], None]
             zdot = _cross(omega, z)
             acc += qd * (_cross(zdot, point - pl.p[j]) + _cross(z, vel_point - vel_origin[j]))
+            alpha += qd * zdot
             omega = omega + z * qd
-        return acc
+        return acc, alpha, vel_point, omega
 
     # ------------------------------------------------------------------ closure
 
-    def closure(self, pl: Placements, jacobian: bool = True):
+    def closure(self, pl: Placements, jacobian: bool = True, residual: bool = True):
         """Closure residual ``-log6(c1Mc2)`` (n, 6) and Jacobian (n, 6, nq) of the grasp's weld.
 
         The same numbers as Pinocchio's ``RigidConstraintModel.calc`` followed by
         ``-log6(cdata.c1Mc2)`` and ``RigidConstraintModel.jacobian`` (frame of the first
-        joint's contact placement, ``LOCAL``).
+        joint's contact placement, ``LOCAL``). ``jacobian=False`` (resp. ``residual=False``)
+        skips the Jacobian (resp. the residual) and returns ``None`` in its place.
         """
         R1, p1 = self.frame_placement(pl, self.j1, self.c1)
-        R2, p2 = self.frame_placement(pl, self.j2, self.c2)
         R1t = np.swapaxes(R1, 1, 2)
-        phi = -closure_residual(R1t @ R2, np.einsum("nji,nj->ni", R1, p2 - p1))
+        phi = None
+        if residual:
+            R2, p2 = self.frame_placement(pl, self.j2, self.c2)
+            phi = -closure_residual(R1t @ R2, np.einsum("nji,nj->ni", R1, p2 - p1))
         if not jacobian:
             return phi, None
         # J = Ad(c1Mo) (J_joint1 - J_joint2), both taken at the point c1
-        Jw = self.point_jacobian(pl, self.j1, p1) - self.point_jacobian(pl, self.j2, p1)
+        Jw = self.point_jacobian(pl, self.j1, p1)
+        for j in self.support[self.j2]:              # minus joint 2's columns, in place
+            col = self.idx_q[j]
+            z = pl.axis[j]
+            Jw[:, :3, col] -= _cross(z, p1 - pl.p[j])
+            Jw[:, 3:, col] -= z
         J = np.empty_like(Jw)
         J[:, :3] = R1t @ Jw[:, :3]
         J[:, 3:] = R1t @ Jw[:, 3:]
         return phi, J
+
+
+    def closure_drift(self, pl: Placements, v: np.ndarray) -> np.ndarray:
+        """``J̇ q̇`` of the closure (n, 6): the derivative of ``J q̇`` at ``q̈ = 0`` along the motion,
+        ``J`` the Jacobian of :meth:`closure`; along a motion that keeps the closure
+        ``J q̈ = -J̇ q̇``.
+
+        With ``J q̇ = Ad(c1Mo) u``, ``u = [v1(c1) - v2(c1), ω1 - ω2]`` the velocity of the
+        point c1 on body 1 less that of the point of body 2 where c1 is, and the angular
+        velocities (world axes): ``J̇ q̇ = R1^T (u̇ - ω1 × u)`` per half, ``u̇`` from the two
+        bodies' accelerations at ``q̈ = 0`` (:meth:`point_drift`), less ``ω2 × (v1 - v2)`` for
+        the point c1 moving on body 2 with body 1's velocity. Exact, where a central
+        difference of ``J`` carries about 1e-10 of round-off.
+
+        Parameters
+        ----------
+        pl : Placements
+            At the configurations ``q``.
+        v : ndarray of shape (n, nq)
+            rad/s.
+
+        Returns
+        -------
+        ndarray of shape (n, 6)
+            m/s^2 and rad/s^2, in the frame of the first joint's contact placement (``LOCAL``).
+        """
+        R1, p1 = self.frame_placement(pl, self.j1, self.c1)
+        acc1, alpha1, vel1, om1 = self._point_motion(pl, self.j1, p1, v)
+        acc2, alpha2, vel2, om2 = self._point_motion(pl, self.j2, p1, v)
+        u_lin, u_ang = vel1 - vel2, om1 - om2
+        du_lin = acc1 - acc2 - _cross(om2, u_lin)
+        du_ang = alpha1 - alpha2
+        out = np.empty((p1.shape[0], 6))
+        out[:, :3] = np.einsum("nji,nj->ni", R1, du_lin - _cross(om1, u_lin))
+        out[:, 3:] = np.einsum("nji,nj->ni", R1, du_ang - _cross(om1, u_ang))
+        return out
 
 
 def batch_kinematics(mechanism: Mechanism) -> BatchKinematics:

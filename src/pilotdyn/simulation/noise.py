@@ -31,6 +31,7 @@ there is no unseeded draw anywhere.
 from __future__ import annotations
 
 import enum
+import functools
 import hashlib
 import math
 import numbers
@@ -280,6 +281,20 @@ def _rms_about_mean(x: np.ndarray) -> np.ndarray:
     return np.where(sigma <= _CONSTANT_RTOL * scale, 0.0, sigma)
 
 
+@functools.lru_cache(maxsize=32)
+def _lowpass_design(cutoff_hz: float, sample_rate_hz: float) -> np.ndarray:
+    sos = _sps.butter(FILTER_ORDER, cutoff_hz, btype="lowpass", output="sos", fs=sample_rate_hz)
+    sos.setflags(write=False)
+    return sos
+
+
+def _lowpass_sos(cutoff_hz: float, sample_rate_hz: float) -> np.ndarray:
+    """The Butterworth low-pass of the random parts (second-order sections, a copy), designed
+    once per cut-off and sample rate: every channel of a record, and every record of a study,
+    uses the same one."""
+    return _lowpass_design(cutoff_hz, sample_rate_hz).copy()
+
+
 def _bias_and_random(sigma: np.ndarray, epsilon: float, n_samples: int,
                      sample_rate_hz: float, cutoff_hz: float,
                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -293,7 +308,7 @@ def _bias_and_random(sigma: np.ndarray, epsilon: float, n_samples: int,
     bias = target * rng.standard_normal(k)
     margin = int(math.ceil(_MARGIN_CUTOFF_PERIODS * sample_rate_hz / cutoff_hz))
     white = rng.standard_normal((n_samples + 2 * margin, k))
-    sos = _sps.butter(FILTER_ORDER, cutoff_hz, btype="lowpass", output="sos", fs=sample_rate_hz)
+    sos = _lowpass_sos(float(cutoff_hz), float(sample_rate_hz))
     coloured = _sps.sosfiltfilt(sos, white, axis=0)[margin:margin + n_samples]
     coloured = coloured - coloured.mean(axis=0)
     raw_rms = np.sqrt(np.mean(coloured ** 2, axis=0))

@@ -18,7 +18,7 @@ from scipy import signal
 from scipy.linalg import block_diag
 
 from pilotdyn.errors import PilotdynError
-from pilotdyn.model.linearization import Mode
+from pilotdyn.model.linearization import LinearModel, Mode
 from pilotdyn.validation.subspace import (
     StateSpaceModel,
     decimate_record,
@@ -122,6 +122,19 @@ def test_modal_parameters_real_and_marginal_poles():
     f, z = as_arrays(poles)
     assert_allclose(f, [0.0, 1.0, 2.0, 5.0], atol=1e-12)
     assert_allclose(z, [0.0, 1.0, 0.1, -1.0], atol=1e-12)
+
+
+def test_linearised_and_state_space_modes_in_one_order():
+    """Two pairs of one natural frequency, 5/(2 pi) Hz: -4 +- 3j (zeta 0.8) listed by LAPACK before
+    -3 +- 4j (zeta 0.6). The linearised mechanism's modes and a state-space model's poles, whose
+    k-th entries validate compares, are both in frequency then damping order."""
+    A = block_diag(np.array([[-4.0, 3.0], [-3.0, -4.0]]), np.array([[-3.0, 4.0], [-4.0, -3.0]]))
+    lin = LinearModel(A, np.zeros((4, 3)), (0, 1), np.zeros((8, 2)))
+    for modes in (lin.modes(), modal_parameters(A)):
+        f, z = as_arrays(modes)
+        assert_allclose(f, [5.0 / (2 * np.pi)] * 2, rtol=1e-14)
+        assert_allclose(z, [0.6, 0.8], rtol=1e-14)
+    assert lin.modes() == modal_parameters(A)
 
 
 @pytest.mark.parametrize("bad", [np.ones((2, 3)), np.array([[np.nan, 0], [0, 1]]), np.ones(3)])

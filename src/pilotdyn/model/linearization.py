@@ -21,7 +21,7 @@ from .dynamics import Dynamics, imposed_law
 from .laws import JointLaw
 from .mechanism import Mechanism
 
-__all__ = ["LinearModel", "linearize", "Mode"]
+__all__ = ["LinearModel", "linearize", "Mode", "one_per_pair", "sort_modes"]
 
 
 class Mode(NamedTuple):
@@ -97,6 +97,46 @@ class Mode(NamedTuple):
         return cls(float(d["frequency_hz"]), float(d["damping_ratio"]), d.get("stable_across_orders"))
 
 
+def sort_modes(modes) -> list[Mode]:
+    """The one order of modes in pilotdyn: by frequency, then by damping ratio.
+
+    The linearised mechanism's modes (:meth:`LinearModel.modes`) and a state-space model's
+    poles (:meth:`pilotdyn.validation.subspace.StateSpaceModel.poles`, the identified ones)
+    are listed in this order, so that the k-th of each are compared (validate's report,
+    ``compare-laws``' modes against the imposed law).
+
+    Parameters
+    ----------
+    modes : iterable of Mode
+
+    Returns
+    -------
+    list of Mode
+        Ascending ``frequency_hz`` (Hz); equal frequencies by ascending ``damping_ratio``.
+    """
+    return sorted(modes, key=lambda m: (m.frequency_hz, m.damping_ratio))
+
+
+def one_per_pair(eigenvalues) -> np.ndarray:
+    """Keep one eigenvalue per complex-conjugate pair (Im > 0) and every real one.
+
+    LAPACK returns the eigenvalues of a real matrix as exact conjugate pairs and real
+    eigenvalues with an imaginary part exactly zero, so no tolerance is needed.
+
+    Parameters
+    ----------
+    eigenvalues : array_like of shape (n,)
+        The eigenvalues of a real matrix (continuous poles, 1/s, or discrete ones).
+
+    Returns
+    -------
+    ndarray of shape (m,), complex
+        Those with ``Im >= 0``, in their given order.
+    """
+    eigenvalues = np.asarray(eigenvalues, dtype=complex)
+    return eigenvalues[eigenvalues.imag >= 0.0]
+
+
 @dataclass(frozen=True)
 class LinearModel:
     """Linearised mechanism ``d/dt [z, ż] = A [z, ż] + B a_seat``.
@@ -137,10 +177,8 @@ class LinearModel:
         return np.array([(C @ np.linalg.solve(2j * np.pi * f * eye - A, B) + D)[0, 0] for f in f_hz])
 
     def modes(self) -> list[Mode]:
-        """Modes sorted by frequency (one per complex pair; real poles as overdamped)."""
-        eig = np.linalg.eigvals(self.A)
-        modes = [Mode.of_pole(s) for s in eig if s.imag >= -1e-9]
-        return sorted(modes, key=lambda m: m.frequency_hz)
+        """Modes (one per complex pair; real poles as overdamped), in :func:`sort_modes`' order."""
+        return sort_modes(Mode.of_pole(complex(s)) for s in one_per_pair(np.linalg.eigvals(self.A)))
 
 
 def linearize(mechanism: Mechanism, law: JointLaw, gravity: np.ndarray, step: float = 1e-6,

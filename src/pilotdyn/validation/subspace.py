@@ -41,7 +41,7 @@ import scipy.signal
 
 from ..checks import check_positive
 from ..errors import PilotdynError
-from ..model.linearization import Mode
+from ..model.linearization import Mode, one_per_pair, sort_modes
 
 __all__ = [
     "ContinuousStateSpace",
@@ -150,20 +150,6 @@ def _check_matrix(M, name: str, shape: tuple[int | None, int | None]) -> np.ndar
 
 # ---------------------------------------------------------------------------- poles
 
-def _sorted(poles: list[Mode]) -> list[Mode]:
-    return sorted(poles, key=lambda p: (p.frequency_hz, p.damping_ratio))
-
-
-def _one_per_pair(eigenvalues: np.ndarray) -> np.ndarray:
-    """Keep one eigenvalue per complex-conjugate pair (Im > 0) and every real one.
-
-    LAPACK returns the eigenvalues of a real matrix as exact conjugate pairs and real
-    eigenvalues with an imaginary part exactly zero, so no tolerance is needed.
-    """
-    eigenvalues = np.asarray(eigenvalues, dtype=complex)
-    return eigenvalues[eigenvalues.imag >= 0.0]
-
-
 def modal_parameters(A_continuous) -> list[Mode]:
     """Poles of a continuous-time state matrix as frequency and damping ratio.
 
@@ -176,7 +162,8 @@ def modal_parameters(A_continuous) -> list[Mode]:
     Returns
     -------
     list of Mode
-        One entry per complex-conjugate pair and per real pole, sorted by frequency:
+        One entry per complex-conjugate pair and per real pole, in the order of
+        :func:`pilotdyn.model.linearization.sort_modes` (frequency, then damping ratio):
         ``frequency_hz = |s|/(2π)``, ``damping_ratio = -Re(s)/|s|``.
 
     Raises
@@ -187,8 +174,8 @@ def modal_parameters(A_continuous) -> list[Mode]:
     A = _check_matrix(A_continuous, "A_continuous", (None, None))
     if A.shape[0] != A.shape[1] or A.shape[0] == 0:
         raise PilotdynError(f"A_continuous must be a non-empty square matrix, got shape {A.shape}.")
-    s = _one_per_pair(np.linalg.eigvals(A))
-    return _sorted([Mode.of_pole(complex(x)) for x in s])
+    s = one_per_pair(np.linalg.eigvals(A))
+    return sort_modes([Mode.of_pole(complex(x)) for x in s])
 
 
 # -------------------------------------------------------------------------- the model
@@ -269,7 +256,7 @@ class StateSpaceModel:
             return np.log(self.discrete_poles) / self.dt
 
     def poles(self) -> list[Mode]:
-        """Modes as ``Mode(frequency_hz, damping_ratio)``, sorted by frequency.
+        """Modes as ``Mode(frequency_hz, damping_ratio)``, sorted by frequency (then damping ratio).
 
         One entry per complex-conjugate pair of discrete poles and one per real
         discrete pole; ``s = ln(z)/dt``, ``frequency_hz = |s|/(2π)``,
@@ -281,10 +268,10 @@ class StateSpaceModel:
         -------
         list of Mode
         """
-        z = _one_per_pair(self.discrete_poles)
+        z = one_per_pair(self.discrete_poles)
         with np.errstate(divide="ignore"):
             s = np.log(z) / self.dt
-        return _sorted([Mode.of_pole(complex(x)) for x in s])
+        return sort_modes([Mode.of_pole(complex(x)) for x in s])
 
     # responses ---------------------------------------------------------------------
     def frequency_response(self, f_hz) -> np.ndarray:

@@ -3,9 +3,12 @@
 Forward dynamics of the arm on the collective, the seat shaken by a prescribed translation.
 The mechanism is described in the seat frame, which translates without rotating, so the
 seat's acceleration enters exactly as a fictitious gravity ``g - a_seat(t)`` (Pinocchio's
-``model.gravity``). Each evaluation of the dynamics is one call of Pinocchio's
-``constraintDynamics`` (KKT of the weld, proximal solver); the integrator is the classical
-fixed-step Runge-Kutta 4 with the seat motion evaluated exactly at every stage. After each
+``model.gravity``). The dynamics are the closed chain's KKT system of Pinocchio's
+``constraintDynamics``; the integrator is the classical fixed-step Runge-Kutta 4 with the seat
+motion evaluated exactly at every stage. The whole loop runs compiled
+(:mod:`pilotdyn.model.compiled`, numba) for a linear law on a mechanism of revolute joints with
+one 6D weld (pilotdyn's own and the .osim arms); otherwise each evaluation is one call of
+Pinocchio's ``constraintDynamics`` from Python (a nonlinear law's torque is Python). After each
 output sample the state is projected back on the closure manifold (one Gauss-Newton step on
 the 6 closure equations, then the velocity made tangent: :meth:`Mechanism.restore_step`), so
 the stored motion satisfies the closure, at position and velocity level, to round-off; the
@@ -163,7 +166,7 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
              duration: float = 30.0, sample_rate: float = 200.0, substeps: int | None = None,
              gravity: np.ndarray = (0.0, 0.0, 0.0), projection_tolerance: float = 1e-14,
              progress: bool | None = None, scenario_text: str = "",
-             preload: str = "equilibrium") -> Experiment:
+             preload: str = "equilibrium", engine: str = "auto") -> Experiment:
     """Run the virtual experiment.
 
     Parameters
@@ -204,6 +207,13 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
         With gravity, give the law the preload that holds the initial configuration
         (the virtual experiment), or keep the law's own ``m0`` (a re-simulation with an
         identified law).
+    engine : {'auto', 'compiled', 'pinocchio'}
+        What evaluates the dynamics and runs the loop: ``compiled``, the numba kernels of
+        :mod:`pilotdyn.model.compiled` (about 5 times faster, ``docs/performance.md``; the
+        coordinates agree with Pinocchio's path to round-off); ``pinocchio``, one
+        ``constraintDynamics`` call per evaluation from Python. ``auto`` takes ``compiled``
+        when the mechanism is supported (:func:`pilotdyn.model.compiled.unsupported_reason`)
+        and the law is linear, ``pinocchio`` otherwise.
 
     Returns
     -------
@@ -213,7 +223,8 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
     Raises
     ------
     SimulationError
-        If the integration diverges or the closure cannot be restored.
+        If the integration diverges or the closure cannot be restored, or ``engine`` is
+        ``compiled`` for a mechanism or law it does not run.
     """
     n_samples = int(round(duration * sample_rate))
     g = check_gravity(gravity)
@@ -235,12 +246,27 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
         seat = seat_motion(excitation, n_samples / sample_rate, h / 2)
     else:
         seat = excitation(n_samples / sample_rate, h / 2)
-    dyn = Dynamics(mechanism, law, g)
-    QVA = _integrate(mechanism, dyn, seat.acceleration, n_samples, substeps, h, sample_rate,
-                     projection_tolerance, progress_bar(duration, progress))
+    if _engine(mechanism, law, engine) == "compiled":
+        from ..model.compiled import compiled_model, integrate
+
+        bar = progress_bar(duration, progress)
+        try:
+            # the closure violation of the stored samples comes with it (the restore's residual)
+            QVA, worst = integrate(compiled_model(mechanism), law, mechanism.q0(),
+                                   np.subtract(g, seat.acceleration), n_samples, substeps, h,
+                                   sample_rate, projection_tolerance, bar=bar)
+        finally:
+            if bar is not None:
+                bar.close()
+    else:
+        dyn = Dynamics(mechanism, law, g)
+        QVA = _integrate(mechanism, dyn, seat.acceleration, n_samples, substeps, h, sample_rate,
+                         projection_tolerance, progress_bar(duration, progress))
+        worst = None
     nq = mechanism.nq
     Q, V, A = (np.ascontiguousarray(QVA[:, i * nq:(i + 1) * nq]) for i in range(3))
-    worst = _closure_violation(mechanism, Q)
+    if worst is None:
+        worst = _closure_violation(mechanism, Q)
     if max(worst) > 1e-9:
         raise SimulationError(f"closure violated by {max(worst):.2e} along the run")
     idx = np.arange(n_samples + 1) * substeps * 2
@@ -254,6 +280,23 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
                       collective_angle=Q[:, 7].copy(), imus=imus, mounts=tuple(mounts),
                       source="simulated", scenario=scenario_text, truth=truth, gravity=g.copy())
 
+
+
+def _engine(mechanism: Mechanism, law: JointLaw, engine: str) -> str:
+    """``compiled`` or ``pinocchio``: what runs :func:`simulate`'s loop (its ``engine`` argument)."""
+    if engine not in ("auto", "compiled", "pinocchio"):
+        raise SimulationError(f"engine must be 'auto', 'compiled' or 'pinocchio', got {engine!r}")
+    if engine == "pinocchio":
+        return engine
+    from ..model.compiled import unsupported_reason
+
+    reason = unsupported_reason(mechanism) or (None if law.is_linear else
+                                                f"the law {law.kind} is not linear")
+    if reason is None:
+        return "compiled"
+    if engine == "compiled":
+        raise SimulationError(f"engine 'compiled' cannot run this simulation: {reason}")
+    return "pinocchio"
 
 
 def _closure_violation(mechanism: Mechanism, Q: np.ndarray) -> tuple:

@@ -365,3 +365,19 @@ def test_orientation_not_unit(orientation):
     q[17] *= 1.01
     with pytest.raises(PilotdynError, match="unit quaternions; sample 17"):
         add_orientation_noise(q, 0.1, FS, 1)
+
+
+def test_orientation_deviation_against_scipy_rotations():
+    """δ_i = Log(q_i ⊗ q̄*) against scipy's rotations (mean, composition, rotation vector), with
+    quaternions of both signs (the mean and the deviation ignore the sign)."""
+    from scipy.spatial.transform import Rotation
+
+    from pilotdyn.simulation.noise import orientation_deviation
+
+    rng = np.random.default_rng(7)
+    base = Rotation.from_rotvec([0.3, -1.1, 0.4])
+    rot = Rotation.from_rotvec(0.2 * rng.standard_normal((400, 3))) * base
+    xyzw = rot.as_quat()
+    wxyz = xyzw[:, [3, 0, 1, 2]] * rng.choice([-1.0, 1.0], size=(400, 1))
+    ref = (rot * rot.mean().inv()).as_rotvec()
+    assert np.allclose(orientation_deviation(wxyz), ref, rtol=0, atol=1e-12)

@@ -74,7 +74,7 @@ def joint_power(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndarra
         motion (negative on average for a damper, ``docs/conventions.md``).
     """
     from ..errors import ConfigurationError
-    from ..model.kinematics import batch_kinematics
+    from ..model.kinematics import batch_kinematics, cross_rows
 
     q, v, a = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, v, a))
     try:
@@ -94,18 +94,18 @@ def joint_power(mechanism: Mechanism, q: np.ndarray, v: np.ndarray, a: np.ndarra
         z, qd, qdd = pl.axis[j], v[:, col, None], a[:, col, None]
         arm = pl.p[j] - pl.p[par]                        # the joint's origin is fixed to its parent
         w_p = omega[par]
-        vel[j] = vel[par] + np.cross(w_p, arm)
-        acc[j] = acc[par] + np.cross(alpha[par], arm) + np.cross(w_p, np.cross(w_p, arm))
+        vel[j] = vel[par] + cross_rows(w_p, arm)
+        acc[j] = acc[par] + cross_rows(alpha[par], arm) + cross_rows(w_p, cross_rows(w_p, arm))
         omega[j] = w_p + z * qd
-        alpha[j] = alpha[par] + z * qdd + np.cross(w_p, z) * qd
+        alpha[j] = alpha[par] + z * qdd + cross_rows(w_p, z) * qd
         inertia = model.inertias[j]
         if inertia.mass == 0.0:
             continue
         R = pl.R[j]
         r = np.einsum("nij,j->ni", R, inertia.lever)    # origin to centre of mass, world
         w, al = omega[j], alpha[j]
-        v_c = vel[j] + np.cross(w, r)
-        a_c = acc[j] + np.cross(al, r) + np.cross(w, np.cross(w, r))
+        v_c = vel[j] + cross_rows(w, r)
+        a_c = acc[j] + cross_rows(al, r) + cross_rows(w, cross_rows(w, r))
         w_local = np.einsum("nji,nj->ni", R, w)
         al_local = np.einsum("nji,nj->ni", R, al)
         out += inertia.mass * np.einsum("ni,ni->n", v_c, a_c - g_tot)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ExperimentFileError
-from ..simulation.noise import resolve_noise_level
+from ..simulation.noise import orientation_deviation, resolve_noise_level
 from .reconstruction import ReconstructionWeights, reconstruct
 
 __all__ = ["noise_weights", "residual_weights"]
@@ -74,10 +74,8 @@ def noise_weights(experiment, epsilon, per_axis: bool = True) -> ReconstructionW
         return np.mean((x - x.mean(axis=0)) ** 2, axis=0)
 
     def orientation_var(quat):
-        from scipy.spatial.transform import Rotation
-        rot = Rotation.from_quat(np.asarray(quat)[:, [1, 2, 3, 0]])
-        mean = rot.mean()
-        return var((rot * mean.inv()).as_rotvec())
+        q = np.asarray(quat, dtype=float)
+        return var(orientation_deviation(q / np.linalg.norm(q, axis=1, keepdims=True)))
 
     names = ("upper_arm", "forearm")
     missing = [n for n in names if n not in experiment.imus]

@@ -26,14 +26,26 @@ import pinocchio as pin
 from ..errors import ConfigurationError
 from .mechanism import Mechanism
 
-__all__ = ["BatchKinematics", "Placements", "batch_kinematics", "log3", "closure_residual",
+__all__ = ["BatchKinematics", "Placements", "batch_kinematics", "cross_rows", "log3", "closure_residual",
            "closure_residuals"]
 
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of two (n, 3) stacks (``numpy.cross`` without its overhead)."""
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two stacks of 3-vectors (``numpy.cross`` without its overhead,
+    the same arithmetic).
+
+    Parameters
+    ----------
+    a, b : ndarray of shape (..., 3)
+        Broadcast against each other.
+
+    Returns
+    -------
+    ndarray of shape (..., 3)
+        ``a × b``.
+    """
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
@@ -98,8 +110,8 @@ def closure_residual(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     big = ~small
     tb = theta[big]
     coef[big] = (1.0 - tb * np.sin(tb) / (2.0 * (1.0 - np.cos(tb)))) / t2[big]
-    wxp = _cross(w, p)
-    v = p - 0.5 * wxp + coef[:, None] * _cross(w, wxp)
+    wxp = cross_rows(w, p)
+    v = p - 0.5 * wxp + coef[:, None] * cross_rows(w, wxp)
     return np.concatenate([v, w], axis=1)
 
 
@@ -231,7 +243,7 @@ class BatchKinematics:
         for j in self.support[joint]:
             col = self.idx_q[j]
             z = pl.axis[j]
-            J[:, :3, col] = _cross(z, point - pl.p[j])
+            J[:, :3, col] = cross_rows(z, point - pl.p[j])
             J[:, 3:, col] = z
         return J
 
@@ -267,16 +279,16 @@ class BatchKinematics:
         for pos, j in enumerate(chain):
             o = np.zeros((n, 3))
             for i in chain[:pos]:
-                o += _cross(pl.axis[i], pl.p[j] - pl.p[i]) * v[:, self.idx_q[i], None]
+                o += cross_rows(pl.axis[i], pl.p[j] - pl.p[i]) * v[:, self.idx_q[i], None]
             vel_origin[j] = o
-            vel_point += _cross(pl.axis[j], point - pl.p[j]) * v[:, self.idx_q[j], None]
+            vel_point += cross_rows(pl.axis[j], point - pl.p[j]) * v[:, self.idx_q[j], None]
         acc = np.zeros((n, 3))
         alpha = np.zeros((n, 3))
         for j in chain:
             z = pl.axis[j]
             qd = v[:, self.idx_q[j], None]
-            zdot = _cross(omega, z)
-            acc += qd * (_cross(zdot, point - pl.p[j]) + _cross(z, vel_point - vel_origin[j]))
+            zdot = cross_rows(omega, z)
+            acc += qd * (cross_rows(zdot, point - pl.p[j]) + cross_rows(z, vel_point - vel_origin[j]))
             alpha += qd * zdot
             omega = omega + z * qd
         return acc, alpha, vel_point, omega
@@ -304,7 +316,7 @@ class BatchKinematics:
         for j in self.support[self.j2]:              # minus joint 2's columns, in place
             col = self.idx_q[j]
             z = pl.axis[j]
-            Jw[:, :3, col] -= _cross(z, p1 - pl.p[j])
+            Jw[:, :3, col] -= cross_rows(z, p1 - pl.p[j])
             Jw[:, 3:, col] -= z
         J = np.empty_like(Jw)
         J[:, :3] = R1t @ Jw[:, :3]
@@ -340,11 +352,11 @@ class BatchKinematics:
         acc1, alpha1, vel1, om1 = self._point_motion(pl, self.j1, p1, v)
         acc2, alpha2, vel2, om2 = self._point_motion(pl, self.j2, p1, v)
         u_lin, u_ang = vel1 - vel2, om1 - om2
-        du_lin = acc1 - acc2 - _cross(om2, u_lin)
+        du_lin = acc1 - acc2 - cross_rows(om2, u_lin)
         du_ang = alpha1 - alpha2
         out = np.empty((p1.shape[0], 6))
-        out[:, :3] = np.einsum("nji,nj->ni", R1, du_lin - _cross(om1, u_lin))
-        out[:, 3:] = np.einsum("nji,nj->ni", R1, du_ang - _cross(om1, u_ang))
+        out[:, :3] = np.einsum("nji,nj->ni", R1, du_lin - cross_rows(om1, u_lin))
+        out[:, 3:] = np.einsum("nji,nj->ni", R1, du_ang - cross_rows(om1, u_ang))
         return out
 
 

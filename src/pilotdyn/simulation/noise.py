@@ -51,6 +51,7 @@ __all__ = [
     "AppliedNoise",
     "add_vector_noise",
     "add_orientation_noise",
+    "orientation_deviation",
     "apply_noise",
     "channel_rng",
     "FILTER_ORDER",
@@ -454,6 +455,27 @@ def _sign_continuous(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return q * flips[:, None]
 
 
+def orientation_deviation(quaternions: np.ndarray) -> np.ndarray:
+    """Deviation of each orientation from the record's mean orientation, as a rotation vector
+    in world axes: ``δ_i = Log(q_i ⊗ q̄*)``, so that ``q_i = Exp(δ_i) ⊗ q̄``, ``q̄`` the principal
+    eigenvector of ``Σ q_i q_iᵀ`` (Markley et al. 2007; the sign of each ``q_i`` is irrelevant).
+    The σ of :func:`add_orientation_noise` is the RMS about the mean of ``δ``.
+
+    Parameters
+    ----------
+    quaternions : ndarray of shape (n, 4)
+        Unit quaternions ``w, x, y, z``, sensor to world.
+
+    Returns
+    -------
+    ndarray of shape (n, 3)
+        rad, world axes.
+    """
+    q = np.asarray(quaternions, dtype=float)
+    qbar = _mean_quaternion(q)
+    return _quat_log(_quat_mul(q, _quat_conj(qbar)[None, :]))
+
+
 def add_orientation_noise(quaternions, epsilon, sample_rate_hz: float, rng,
                           cutoff_hz: float = DEFAULT_CUTOFF_HZ, *,
                           name: str = "quaternions") -> tuple[np.ndarray, AppliedNoise]:
@@ -526,8 +548,7 @@ def add_orientation_noise(quaternions, epsilon, sample_rate_hz: float, rng,
     gen, seed = _as_generator(rng, name)
 
     q = q / norms[:, None]
-    qbar = _mean_quaternion(q)
-    deviation = _quat_log(_quat_mul(q, _quat_conj(qbar)[None, :]))   # (n, 3) rad, world axes
+    deviation = orientation_deviation(q)                 # (n, 3) rad, world axes
     sigma = _rms_about_mean(deviation)
     if eps == 0.0:
         bias = np.zeros(3)

@@ -96,3 +96,20 @@ def test_closure_drift_is_the_derivative_of_pinocchios_constraint_jacobian(setup
         assert np.allclose(got[k], ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
         # and not a vanishing term: the drift is of the order of |J| |q̇|^2
         assert np.max(np.abs(ref)) > 1e-2
+
+
+def test_quaternions_of_kinematic_rotations_skip_the_checks_for_the_same_numbers(setup):
+    """``quaternion_wxyz(orthonormal=True)`` (the IMU channels' path) gives bitwise the quaternions
+    of scipy's checked conversion on rotations made by the kinematics, and q and R agree."""
+    from scipy.spatial.transform import Rotation
+
+    from pilotdyn.model.sensors import quaternion_wxyz
+
+    mech, fids = setup
+    kin = BatchKinematics(mech)
+    rng = np.random.default_rng(5)
+    pl = kin.placements(mech.q0() + 0.5 * rng.standard_normal((200, 8)))
+    R, _ = kin.frame_placement(pl, *kin.frame(fids["forearm"]))
+    fast = quaternion_wxyz(R, orthonormal=True)
+    assert np.array_equal(fast, quaternion_wxyz(R))
+    assert np.allclose(Rotation.from_quat(fast[:, [1, 2, 3, 0]]).as_matrix(), R, rtol=0, atol=1e-14)

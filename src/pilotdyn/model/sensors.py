@@ -186,7 +186,7 @@ def add_imu_frames(mechanism: Mechanism, mounts) -> dict:
     return ids
 
 
-def quaternion_wxyz(rotations: np.ndarray) -> np.ndarray:
+def quaternion_wxyz(rotations: np.ndarray, orthonormal: bool = False) -> np.ndarray:
     """Unit quaternions (n, 4) w,x,y,z with a continuous sign, from rotation matrices (n, 3, 3).
 
     Parameters
@@ -194,6 +194,11 @@ def quaternion_wxyz(rotations: np.ndarray) -> np.ndarray:
     rotations : ndarray of shape (n, 3, 3)
         Rotation matrices, one per sample, e.g. sensor to world: columns the rotated frame's
         axes in the reference frame (``docs/conventions.md``).
+    orthonormal : bool
+        The matrices are rotations to round-off (products of rotation matrices, as the
+        kinematics makes them): scipy's checks (determinant, ``R Rᵀ = I`` within 1e-12,
+        the nearest rotation of any that fails it) are skipped, about 60 times faster for
+        the same quaternions. Default False: any matrix, e.g. a measured one.
 
     Returns
     -------
@@ -201,7 +206,7 @@ def quaternion_wxyz(rotations: np.ndarray) -> np.ndarray:
         Hamilton quaternions ``(w, x, y, z)``, scalar first, rotating the same way; the sign
         of each sample after the first chosen so that ``q_i . q_{i-1} >= 0``.
     """
-    xyzw = Rotation.from_matrix(rotations).as_quat()
+    xyzw = Rotation.from_matrix(rotations, assume_valid=orthonormal).as_quat()
     quat = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
     flip = np.cumprod(np.where(np.sum(quat[1:] * quat[:-1], axis=1) < 0, -1.0, 1.0))
     quat[1:] *= flip[:, None]
@@ -247,6 +252,6 @@ def imu_channels(mechanism: Mechanism, frame_ids: dict, q: np.ndarray, v: np.nda
         # specific force: relative acceleration + seat acceleration - gravity, in sensor axes
         world_extra = seat_acceleration - gravity[None, :]
         sf = sf + np.einsum("nji,nj->ni", rot, world_extra)
-        result[name] = ImuChannels(position=pos + seat_position, orientation=quaternion_wxyz(rot),
+        result[name] = ImuChannels(position=pos + seat_position, orientation=quaternion_wxyz(rot, orthonormal=True),
                                    specific_force=sf, angular_velocity=gyro)
     return result

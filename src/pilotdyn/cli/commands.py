@@ -642,7 +642,7 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
     elif exp.alignment and not args.no_alignment_uncertainty:
         from ..estimation.uncertainty import DOMINATED, propagate_alignment
 
-        propagation = propagate_alignment(mech, exp, route, law, gravity, overrides)
+        propagation = propagate_alignment(mech, exp, route, law, gravity, overrides, inertia=inertia)
         result = result.with_propagated("alignment", propagation.stderr, DOMINATED)
     if draws:
         if not rest:
@@ -652,9 +652,9 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
             raise PilotdynError(f"--noise-draws {draws}: at least 2 draws (or 0 for none)")
         from ..estimation.uncertainty import DOMINATED, propagate_noise
 
-        noise_spread = propagate_noise(mech, exp, route, law, gravity, draws, overrides)
+        noise_spread = propagate_noise(mech, exp, route, law, gravity, draws, overrides, inertia=inertia)
         result = result.with_propagated("noise", noise_spread.stderr, DOMINATED)
-    boot = _chain_bootstrap(args, rec, result, overrides)
+    boot = _chain_bootstrap(args, rec, result, overrides, inertia)
     if boot is not None:
         from ..estimation.bootstrap import with_chain
         from ..estimation.uncertainty import DOMINATED
@@ -686,7 +686,7 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
     return result, sections
 
 
-def _chain_bootstrap(args, rec: _Record, result, overrides):
+def _chain_bootstrap(args, rec: _Record, result, overrides, inertia=None):
     """The chain's own error (the motion reconstruction's bias above all) on an imported record:
     a parametric bootstrap through simulation, export, import and identification
     (estimation/bootstrap.py, docs/measured.md); None when off (``--bootstrap 0``, a simulated
@@ -712,7 +712,7 @@ def _chain_bootstrap(args, rec: _Record, result, overrides):
         print(f"pilotdyn: note: {args.experiment} declares no sensor model (metadata [sensor_model]): "
               f"the chain bootstrap takes the MTx's (simulation/sensor_errors.py REALISTIC)", file=sys.stderr)
     return chain_bootstrap(exp, result, rec.route, rec.gravity, draws, overrides,
-                           impedance=identify_impedance(rec.mechanism, rec.motion))
+                           impedance=identify_impedance(rec.mechanism, rec.motion), inertia=inertia)
 
 
 def _geometry_uncertainty(args, rec: _Record, law: str, result, inertia, overrides):

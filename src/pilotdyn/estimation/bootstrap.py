@@ -270,7 +270,7 @@ def _impedance_vector(imp) -> np.ndarray:
 
 
 def chain_bootstrap(experiment, result, route, gravity, draws: int = BOOTSTRAP_DRAWS, overrides=None,
-                    impedance=None, progress=None) -> Bootstrap:
+                    impedance=None, progress=None, inertia=None) -> Bootstrap:
     """Measure the chain's error at the nearest physical law (module docstring).
 
     Parameters
@@ -291,6 +291,9 @@ def chain_bootstrap(experiment, result, route, gravity, draws: int = BOOTSTRAP_D
         The record's impedance: ``theta*`` is then also the nearest to it (:func:`physical_law`).
     progress : bool, optional
         A progress bar over the draws (default: on a terminal).
+    inertia : float or ndarray of shape (10,), optional
+        The prior of ``--inertia estimate`` that ``result`` was fitted with: each draw is
+        identified the same way (None: the nominal body).
 
     Returns
     -------
@@ -334,7 +337,7 @@ def chain_bootstrap(experiment, result, route, gravity, draws: int = BOOTSTRAP_D
             exp_b, report = import_with_report(exported.metadata)
             mech_b = parse_body_model(exp_b.scenario, "the draw's scenario").build_mechanism()
             motion = route_motion(mech_b, exp_b, route, gravity, overrides, progress=False)
-            est.append(METHODS[route.method](mech_b, motion, law.kind, gravity).law.values)
+            est.append(METHODS[route.method](mech_b, motion, law.kind, gravity, inertia=inertia).law.values)
             imp_est.append(_impedance_vector(identify_impedance(mech_b, motion)))
             clock = report.clock or {}
             clock_err.append(float(clock.get("applied", 0.0)) - exported.truth["clock_offset"])

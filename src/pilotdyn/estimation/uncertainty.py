@@ -249,7 +249,7 @@ def perturb_alignment(experiment, inp: Input, delta: float):
 
 
 def propagate_alignment(mechanism, experiment, route, law: str, gravity, overrides=None,
-                        progress=None) -> Propagation:
+                        progress=None, inertia=None) -> Propagation:
     """The alignment's share of a law's standard errors: motion and identification re-run.
 
     Parameters
@@ -268,6 +268,11 @@ def propagate_alignment(mechanism, experiment, route, law: str, gravity, overrid
         ``K_c`` groups given explicitly (``--w-*``).
     progress : bool, optional
         A progress bar over the inputs (default: on a terminal).
+    inertia : float or ndarray of shape (10,), optional
+        The prior of ``--inertia estimate`` that the record's own fit used
+        (:func:`pilotdyn.estimation.identification.identify_power_balance`): every re-run fits
+        the law with the body's inertial factors in the same way, so that the propagated part is
+        that of the reported estimate. None (the default): the nominal body, as that fit.
 
     Returns
     -------
@@ -282,14 +287,14 @@ def propagate_alignment(mechanism, experiment, route, law: str, gravity, overrid
     def estimate(inp, delta):
         exp = perturb_alignment(experiment, inp, delta)
         motion = route_motion(mechanism, exp, route, gravity, overrides, progress=False)
-        return METHODS[route.method](mechanism, motion, law, gravity).law.values
+        return METHODS[route.method](mechanism, motion, law, gravity, inertia=inertia).law.values
 
     with progress_bar(len(inputs), progress, desc="alignment uncertainty", unit="input") as bar:
         return propagate(estimate, inputs, progress=bar)
 
 
 def propagate_noise(mechanism, experiment, route, law: str, gravity, draws: int = 10, overrides=None,
-                    progress=None) -> Propagation:
+                    progress=None, inertia=None) -> Propagation:
     """The sensor noise's share of a law's standard errors, through the motion.
 
     The fit's standard error sees the power-balance residual only, not the error the
@@ -311,6 +316,10 @@ def propagate_noise(mechanism, experiment, route, law: str, gravity, draws: int 
     overrides : dict, optional
         ``K_c`` groups given explicitly.
     progress : bool, optional
+        A progress bar over the draws (default: on a terminal).
+    inertia : float or ndarray of shape (10,), optional
+        The record's own fit's prior of ``--inertia estimate``, each draw fitted with it (as in
+        :func:`propagate_alignment`); None: the nominal body.
 
     Returns
     -------
@@ -321,7 +330,7 @@ def propagate_noise(mechanism, experiment, route, law: str, gravity, draws: int 
 
     def estimate(b):
         motion = route_motion(mechanism, noise_draw(experiment, b), route, gravity, overrides, progress=False)
-        return METHODS[route.method](mechanism, motion, law, gravity).law.values
+        return METHODS[route.method](mechanism, motion, law, gravity, inertia=inertia).law.values
 
     with progress_bar(draws, progress, desc="sensor-noise draws", unit="draw") as bar:
         return propagate_draws(estimate, draws, progress=bar)

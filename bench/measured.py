@@ -25,15 +25,82 @@ Z95 = 1.96
 IMPEDANCE_LABELS = ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]", "collective k", "collective r")
 
 
-def mounting_scores(truth, report):
-    out = {}
+def alignment_scores(truth, report):
+    """The import's alignment estimates against truth.json, each with its uncertainty.
+
+    Mounting: the error vector (rotation vector of R_true^-1 R_est, sensor axes, deg) with the
+    reported covariance (`covariance_deg2`, sensor axes); clock offset (ms); gyroscope bias
+    (rad/s per axis) against its mean at rest and over the excitation.
+    """
+    mounting = {}
     for name, s in truth["sensors"].items():
         a = report["alignment"][name]
-        miss = (Rotation.from_rotvec(np.radians(s["rotation_deg"])).inv()
-                * Rotation.from_rotvec(np.radians(a["rotation_deg"]))).magnitude()
-        out[name] = {"error_deg": float(np.degrees(miss)), "uncertainty_deg": a["uncertainty_deg"],
-                     "nominal_error_deg": s["mounting_error_deg"]}
-    return out
+        err = (Rotation.from_rotvec(np.radians(s["rotation_deg"])).inv()
+               * Rotation.from_rotvec(np.radians(a["rotation_deg"]))).as_rotvec()
+        mounting[name] = {"error_deg": float(np.degrees(np.linalg.norm(err))),
+                          "error_vector_deg": np.degrees(err).tolist(),
+                          "uncertainty_deg": a["uncertainty_deg"],
+                          "covariance_deg2": a.get("covariance_deg2"),
+                          "nominal_error_deg": s["mounting_error_deg"]}
+    clock = {"error_ms": 1e3 * (report["clock"]["applied"] - truth["clock_offset"]),
+             "stderr_ms": 1e3 * report["clock"]["stderr"], "true_ms": 1e3 * truth["clock_offset"]}
+    gyro = {}
+    for name, s in truth["sensors"].items():
+        if name not in report.get("gyro_bias", {}) or "gyro_bias_rest_mean" not in s:
+            continue
+        est = np.asarray(report["gyro_bias"][name])
+        gyro[name] = {"error_rest": (est - s["gyro_bias_rest_mean"]).tolist(),
+                      "error_excited": (est - s["gyro_bias_excited_mean"]).tolist(),
+                      "stderr": report["gyro_bias_stderr"][name]}
+    return {"mounting": mounting, "clock": clock, "gyro_bias": gyro}
+
+
+def alignment_summary(records):
+    """Markdown: the alignment estimates' errors and the coverage of their uncertainty."""
+    from pilotdyn.validation.coverage import joint_coverage, per_axis_coverage
+
+    mount = [v for r in records for v in r["mounting"].values()]
+    errs = np.array([v["error_deg"] for v in mount])
+    uncs = np.array([v["uncertainty_deg"] for v in mount])
+    clock = np.array([r["clock"]["error_ms"] for r in records])
+    cse = np.array([r["clock"]["stderr_ms"] for r in records])
+    lines = [f"{len(records)} seeds, {len(mount)} mounting estimates.", "",
+             "| estimate | mean abs error | largest | mean 1 sigma | covered (95 % claimed) | test |",
+             "|---|---|---|---|---|---|"]
+    lines.append(f"| mounting rotation, magnitude (old test) | {errs.mean():.2f} deg | {errs.max():.2f} deg "
+                 f"| {uncs.mean():.2f} deg (largest axis) | {np.mean(errs <= Z95 * uncs) * 100:.0f} % "
+                 f"| \|e\| <= 1.96 sigma_max (not a 3-D bound) |")
+    full = [v for v in mount if v.get("covariance_deg2") is not None]
+    if full:
+        E = np.array([v["error_vector_deg"] for v in full])
+        C = np.array([v["covariance_deg2"] for v in full])
+        sd = np.sqrt(np.einsum("nii->ni", C))
+        pa, jc = per_axis_coverage(E, sd), joint_coverage(E, C)
+        lines.append(f"| mounting rotation, per sensor axis | {np.abs(E).mean():.2f} deg | {np.abs(E).max():.2f} deg "
+                     f"| {sd.mean():.2f} deg | {pa.fraction * 100:.0f} % of {pa.count} | \|e_i\| <= 1.96 sigma_i |")
+        lines.append(f"| mounting rotation, joint (3-D) | | | | {jc.fraction * 100:.0f} % of {jc.count} "
+                     f"| d^2 <= chi2.ppf(0.95, 3) = {jc.bound:.2f} |")
+        for i, ax in enumerate("xyz"):
+            ez = E[:, i] / sd[:, i]
+            lines.append(f"| ... axis {ax} | {np.abs(E[:, i]).mean():.2f} deg | {np.abs(E[:, i]).max():.2f} deg "
+                         f"| {sd[:, i].mean():.2f} deg | {np.mean(np.abs(ez) <= Z95) * 100:.0f} % "
+                         f"| mean e/sigma {ez.mean():+.2f}, SD {ez.std(ddof=1):.2f} |")
+        lines.append(f"| ... d^2 | | | | | mean {jc.statistic.mean():.2f} (3 if calibrated), median "
+                     f"{np.median(jc.statistic):.2f} (2.37) |")
+    lines.append(f"| clock offset | {np.abs(clock).mean():.2f} ms | {np.abs(clock).max():.2f} ms | {cse.mean():.2f} ms "
+                 f"| {np.mean(np.abs(clock) <= Z95 * cse) * 100:.0f} % | \|e\| <= 1.96 sigma; mean e {clock.mean():+.2f} ms, "
+                 f"SD {clock.std(ddof=1):.2f} ms, mean e/sigma {np.mean(clock / cse):+.2f}, SD {np.std(clock / cse, ddof=1):.2f} |")
+    gyro = [v for r in records for v in r.get("gyro_bias", {}).values()]
+    if gyro:
+        sd = np.array([v["stderr"] for v in gyro])
+        for key, what in (("error_rest", "its mean at rest"), ("error_excited", "its mean over the excitation")):
+            E = np.array([v[key] for v in gyro])
+            pa = per_axis_coverage(E, sd)
+            lines.append(f"| gyro bias against {what} | {np.degrees(np.abs(E)).mean():.4f} deg/s "
+                         f"| {np.degrees(np.abs(E)).max():.4f} deg/s | {np.degrees(sd).mean():.4f} deg/s "
+                         f"| {pa.fraction * 100:.0f} % of {pa.count} | \|e_i\| <= 1.96 sigma_i; e/sigma SD "
+                         f"{np.std(E / sd, ddof=1):.2f} |")
+    return "\n".join(lines) + "\n"
 
 
 def law_scores(result):
@@ -116,9 +183,7 @@ def run(seeds, folder: Path, motions):
         bar.update(1)
         truth = json.loads((d / "truth.json").read_text())
         report = json.loads((d / "import.json").read_text())
-        rec = {"seed": seed, "mounting": mounting_scores(truth, report),
-               "clock": {"error_ms": 1e3 * (report["clock"]["applied"] - truth["clock_offset"]),
-                         "stderr_ms": 1e3 * report["clock"]["stderr"], "true_ms": 1e3 * truth["clock_offset"]},
+        rec = {"seed": seed, **alignment_scores(truth, report),
                "orientation_error_rms_deg": {k: s["orientation_error_rms_excited_deg"]
                                              for k, s in truth["sensors"].items()},
                "routes": {}}
@@ -158,18 +223,7 @@ def law_scores_with_truth(result, exact_result):
 
 
 def summarise(records, motions):
-    lines = []
-    mount = [(r["seed"], k, v) for r in records for k, v in r["mounting"].items()]
-    errs = np.array([v["error_deg"] for _, _, v in mount])
-    uncs = np.array([v["uncertainty_deg"] for _, _, v in mount])
-    clock = np.array([r["clock"]["error_ms"] for r in records])
-    cse = np.array([r["clock"]["stderr_ms"] for r in records])
-    lines.append("| quantity | mean abs error | largest | mean uncertainty (1 sigma) | within 1.96 sigma | target |")
-    lines.append("|---|---|---|---|---|---|")
-    lines.append(f"| mounting rotation (both sensors, {len(errs)} estimates) | {errs.mean():.2f} deg | {errs.max():.2f} deg "
-                 f"| {uncs.mean():.2f} deg | {np.mean(errs <= Z95 * uncs) * 100:.0f} % | 1 deg (mean) |")
-    lines.append(f"| clock offset | {np.abs(clock).mean():.2f} ms | {np.abs(clock).max():.2f} ms | {cse.mean():.2f} ms "
-                 f"| {np.mean(np.abs(clock) <= Z95 * cse) * 100:.0f} % | 2 ms (mean) |")
+    lines = alignment_summary(records).splitlines()
     ori = np.array([v for r in records for v in r["orientation_error_rms_deg"].values()])
     lines.append("")
     lines.append(f"Fused orientation error of the exported files over the excitation: {ori.mean():.2f} deg RMS "

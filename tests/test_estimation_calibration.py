@@ -6,6 +6,8 @@ import pytest
 from scipy.interpolate import CubicSpline
 from scipy.signal import butter, sosfiltfilt
 
+from scipy.spatial.transform import Rotation
+
 from pilotdyn.estimation.calibration import estimate_clock_offset
 
 RATE = 100.0
@@ -50,3 +52,68 @@ def test_exact_channels_give_the_lag():
     d, se, rel = estimate_clock_offset(t, W, c, RATE, 0.05, mask, noise_mask=rest)
     # (a 37 us deterministic error of the spline and band-pass on this record: 0.1 ms tolerance)
     assert d == pytest.approx(-0.0071, abs=1e-4) and rel < 1e-2
+
+
+def _rig(seed, duration=30.0, noise=0.004, coloured=0.0):
+    """Two sensors on segments of a synthetic 2-rate mechanism: known mountings, white (and, with
+    ``coloured``, 2-6 Hz band-limited) gyroscope noise, a noisy collective rate and an
+    accelerometer tilt error of 0.1 deg; channels the estimator did not make."""
+    from pilotdyn.estimation.calibration import RateModel
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(duration * RATE)) / RATE
+    sos1 = butter(4, [0.5, 8.0], btype="bandpass", fs=RATE, output="sos")
+    sos2 = butter(2, [0.3, 3.0], btype="bandpass", fs=RATE, output="sos")
+    u = 0.03 * np.column_stack([sosfiltfilt(sos1, rng.standard_normal(t.size)),
+                                2.0 * sosfiltfilt(sos2, rng.standard_normal(t.size))])
+    geo = np.random.default_rng(7)
+    model = RateModel(null_space=np.zeros((8, 2)),
+                      segment_rates={"upper_arm": geo.standard_normal((3, 2)), "forearm": geo.standard_normal((3, 2))},
+                      collective=np.array([1.0, 0.4]))
+    sos_c = butter(2, [2.0, 6.0], btype="bandpass", fs=RATE, output="sos")
+    gyros, truth, pairs = {}, {}, {}
+    for name in ("upper_arm", "forearm"):
+        M = Rotation.random(random_state=rng).as_matrix()
+        w = (u @ model.segment_rates[name].T) @ M           # w_S = M^T G u, rows
+        e = noise * rng.standard_normal(w.shape)
+        if coloured:
+            e += coloured * sosfiltfilt(sos_c, rng.standard_normal(w.shape), axis=0)
+        gyros[name], truth[name] = w + e, M
+        up_b = np.array([0.0, 0.0, 1.0])
+        tilt = Rotation.from_rotvec(np.radians(0.1) * rng.standard_normal(3) / np.sqrt(2)).as_matrix()
+        pairs[name] = (M.T @ tilt @ up_b, up_b)
+    c_rate = u @ model.collective + 0.1 * noise * rng.standard_normal(t.size)
+    return model, gyros, c_rate, truth, pairs
+
+
+@pytest.mark.parametrize("coloured", [0.0, 0.008])
+def test_mounting_covariance_covers_the_truth_in_3d(coloured):
+    # the reported 3x3 covariance against the true rotation error over draws: d^2 against
+    # chi2(3). The Gauss-Newton covariance alone misses the error of the rates each sensor is
+    # fitted to (they come from the other sensor and the collective) and, with coloured noise,
+    # the residual's correlation; the jackknife's scale restores the coverage
+    from pilotdyn.estimation.calibration import MOUNTING_BLOCKS, band, refine_mounting
+    from pilotdyn.validation.coverage import joint_coverage
+
+    errs, covs, covs_gn = [], [], []
+    for seed in range(24):
+        model, gyros, c_rate, truth, pairs = _rig(seed, coloured=coloured)
+        rest = np.random.default_rng(1000 + seed)   # the noise levels "at rest", another draw
+        noise = {k: float(np.sqrt(np.mean(band(0.004 * rest.standard_normal((3000, 3)), RATE)[500:-500] ** 2)))
+                 for k in gyros}
+        noise["collective"] = 0.1 * noise["upper_arm"]
+        start = {k: Rotation.from_rotvec(np.radians(3.0) * np.array([1.0, -1.0, 0.5])).as_matrix() @ M
+                 for k, M in truth.items()}
+        M, stderr, info = refine_mounting(model, {k: k for k in gyros}, gyros, c_rate, RATE, start, pairs, noise,
+                                          jackknife_blocks=MOUNTING_BLOCKS)
+        for k in gyros:
+            errs.append(Rotation.from_matrix(M[k] @ truth[k].T).as_rotvec())   # segment axes
+            covs.append(info["covariance"][k])
+            covs_gn.append(info["covariance_gauss_newton"][k])
+            assert stderr[k] == pytest.approx(np.degrees(np.sqrt(np.linalg.eigvalsh(covs[-1])[-1])))
+    errs = np.array(errs)
+    jc, gn = joint_coverage(errs, covs), joint_coverage(errs, covs_gn)
+    assert np.degrees(np.abs(errs)).max() < 3.0           # from 4.5 deg off
+    # 48 estimates: at 95 % true coverage, fewer than 41 covered has probability 0.5 %
+    assert jc.fraction >= 41 / 48, (jc.fraction, jc.statistic)
+    assert gn.fraction < 0.7 and gn.statistic.mean() > 1.5 * jc.statistic.mean()

@@ -66,6 +66,15 @@ def test_import_estimates_the_clock_offset_and_the_mounting(short_set):
         assert a["method"] == "kinematic" and a["uncertainty_deg"] > 0
         # the clock offset's part is in it (the mounting re-estimated with the lag at +-sigma)
         assert 0 < a["uncertainty_clock_deg"] <= a["uncertainty_deg"]
+        # the full covariance (sensor axes): symmetric, positive, its largest principal sigma the
+        # uncertainty; the true error inside its 99.9 % region (chi2.ppf(0.999, 3) = 16.3)
+        C = np.array(a["covariance_deg2"])
+        assert np.allclose(C, C.T) and np.all(np.linalg.eigvalsh(C) > 0)
+        assert np.sqrt(np.linalg.eigvalsh(C)[-1]) == pytest.approx(a["uncertainty_deg"])
+        e = np.degrees((Rotation.from_rotvec(np.radians(s["rotation_deg"])).inv()
+                        * Rotation.from_rotvec(np.radians(a["rotation_deg"]))).as_rotvec())
+        assert e @ np.linalg.solve(C, e) < 16.3, (name, e, C)
+        assert a["covariance_scale"] > 0
     assert report.heading_deg == pytest.approx(truth["heading_deg"], abs=1.5)
     assert report.gyro_bias and exp.source == "xsens"
 
@@ -155,6 +164,7 @@ def test_alignment_uncertainty_reaches_the_standard_errors(short_set, tmp_path):
     for name, a in report.alignment.items():
         assert a["uncertainty_deg"] > 0
         assert back.alignment["mounting_deg"][name] == pytest.approx(a["uncertainty_deg"])
+        assert np.allclose(back.alignment["mounting_covariance_deg2"][name], a["covariance_deg2"])
         assert np.all(np.array(back.alignment["gyro_bias"][name]) > 0)
     inputs = {i.name: i for i in alignment_inputs(back)}
     assert len(inputs) == 13

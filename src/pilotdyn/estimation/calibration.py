@@ -166,7 +166,10 @@ def estimate_clock_offset(time: np.ndarray, gyros: np.ndarray, collective: np.nd
     same 16 seeds, mean +0.03 ms, SD 0.27 ms. Its standard error: a block jackknife over
     :data:`CLOCK_BLOCKS` time blocks, with in quadrature the share of the correction that the
     sampling error of ``Sigma_N`` leaves (``|d - d_LS| sqrt(2 / nu)``, ``nu = 2 B T`` degrees
-    of freedom of a band ``B`` seen for ``T`` seconds at rest).
+    of freedom of a band ``B`` seen for ``T`` seconds at rest); the jackknife's part is raised
+    by ``t(0.975, 9) / 1.96 = 1.154`` (its 9 degrees of freedom), so that ``1.96 stderr`` is a
+    95 % interval (measured over 40 seeds of the realistic record: 1.96 stderr covered 90 % of
+    the truths without the factor, 95 % with it).
 
     Parameters
     ----------
@@ -230,6 +233,11 @@ def estimate_clock_offset(time: np.ndarray, gyros: np.ndarray, collective: np.nd
     jack = np.array([_lag_fit(spline, np.delete(t, b), np.delete(Omega, b, axis=0), noise_cov, max_lag, rate)
                      for b in blocks])
     se_jack = math.sqrt((CLOCK_BLOCKS - 1) / CLOCK_BLOCKS * float(np.sum((jack - jack.mean()) ** 2)))
+    # the jackknife's standard error has B - 1 degrees of freedom: raised by t(0.975, B - 1) / 1.96
+    # so that 1.96 standard errors is a 95 % interval (measured, 40 seeds: 90 % before, 95 % after)
+    from scipy.stats import norm, t as student
+
+    se_jack *= float(student.ppf(0.975, CLOCK_BLOCKS - 1) / norm.ppf(0.975))
     nu = 2.0 * (12.0 - 0.3) * int(np.sum(noise_mask)) / rate
     se_noise_cov = abs(lag_bc - lag) * math.sqrt(2.0 / nu)
     return lag_bc, math.hypot(se_jack, se_noise_cov), rel
@@ -243,7 +251,8 @@ def _wahba(B: np.ndarray) -> np.ndarray:
 
 def refine_mounting(model: RateModel, segments: dict, gyros: dict, collective_rate: np.ndarray,
                     rate: float, initial: dict, gravity_pairs: dict | None = None,
-                    noise: dict | None = None, iterations: int = 8) -> tuple[dict, dict, dict]:
+                    noise: dict | None = None, iterations: int = 8,
+                    jackknife_blocks: int = 0) -> tuple[dict, dict, dict]:
     """Mounting rotations of the arm sensors from their gyroscopes and the collective.
 
     Parameters
@@ -269,6 +278,11 @@ def refine_mounting(model: RateModel, segments: dict, gyros: dict, collective_ra
         interval; they weight the channels. Default: 5 % of each signal's RMS for the
         collective, the fit's residual for the gyroscopes.
     iterations : int
+    jackknife_blocks : int
+        Time blocks of the jackknife that scales the covariance (0: Gauss-Newton alone).
+        Measured on 40 seeds of the realistic MTx record (docs/measured.md): the
+        Gauss-Newton covariance, inflated by the Nyquist-to-band ratio, is too small by a
+        variance ratio of about 1.4 (3-D 95 % regions covered 85 % of the truths); scaled, 96 %.
 
     Returns
     -------
@@ -278,7 +292,11 @@ def refine_mounting(model: RateModel, segments: dict, gyros: dict, collective_ra
         deg, largest standard deviation of the rotation error (over its principal axes).
     info : dict
         ``independent_rates`` (n, 2) rad/s, ``residual_rms`` per sensor (rad/s),
-        ``collective_residual_rms`` (rad/s).
+        ``collective_residual_rms`` (rad/s), ``covariance`` per sensor (3, 3) rad^2 of the
+        rotation error in segment axes (``M_est = exp([theta]x) M_true``,
+        ``theta ~ N(0, cov)``): the Gauss-Newton covariance (``covariance_gauss_newton``), with
+        ``jackknife_blocks`` multiplied by ``max(s, 1)``, ``s = tr(C_GN^-1 C_jack) / 3`` the
+        variance ratio a delete-a-block jackknife measures (``jackknife_scale``).
     """
     names = list(segments)
     W = {k: band(gyros[k], rate) for k in names}
@@ -292,11 +310,77 @@ def refine_mounting(model: RateModel, segments: dict, gyros: dict, collective_ra
     else:
         sig_g = {k: max(float(np.std(W[k])), 1e-12) for k in names}
         sig_c = max(float(np.std(cr)), 1e-12) * 0.05
+    M, u, sig_g = _alternate(W, cr, G, model.collective, M, sig_g, sig_c, gravity_pairs, iterations, fixed)
+    stderr, resid, covs, covs_gn = {}, {}, {}, {}
+    inflation = (0.5 * rate) / (12.0 - 0.3)
+    for k in names:
+        r_seg = W[k] @ M[k].T
+        e = r_seg - u @ G[k].T
+        s2 = float(np.mean(e * e))
+        # d(M r)/d(theta) = -[M r]x : information sum [Mr]x^T [Mr]x = sum (|Mr|^2 I - Mr Mr^T)
+        H = np.sum(np.einsum("ni,ni->n", r_seg, r_seg)) * np.eye(3) - r_seg.T @ r_seg
+        if gravity_pairs and k in gravity_pairs:
+            up_b = gravity_pairs[k][1] / np.linalg.norm(gravity_pairs[k][1])
+            H = H + float(np.sum(r_seg * r_seg)) * (np.eye(3) - np.outer(up_b, up_b))
+        covs_gn[k] = s2 * inflation * np.linalg.inv(H)
+        resid[k] = math.sqrt(s2)
+    covs, scales = dict(covs_gn), {}
+    if jackknife_blocks:
+        # delete-a-block jackknife of the whole alternating fit (from the full solution): its
+        # covariance, with B - 1 degrees of freedom, is too noisy to use as it is for a 3-D
+        # confidence region; it measures the scale the Gauss-Newton covariance misses (the
+        # residual's correlation beyond the band's, the rates' own error), which is applied to
+        # the Gauss-Newton shape, never below 1
+        rows = np.array_split(np.arange(cr.size), jackknife_blocks)
+        deltas = {k: [] for k in names}
+        for b in rows:
+            keep = np.ones(cr.size, dtype=bool)
+            keep[b] = False
+            Mb, *_ = _alternate({k: W[k][keep] for k in names}, cr[keep], G, model.collective, M, sig_g, sig_c,
+                                gravity_pairs, JACKKNIFE_ITERATIONS, True)
+            for k in names:
+                deltas[k].append(_log_rotation(Mb[k] @ M[k].T))
+        nb = float(jackknife_blocks)
+        for k in names:
+            d = np.array(deltas[k])
+            d = d - d.mean(axis=0)
+            jack = (nb - 1.0) / nb * d.T @ d
+            scales[k] = float(np.trace(np.linalg.solve(covs_gn[k], jack)) / 3.0)
+            covs[k] = max(scales[k], 1.0) * covs_gn[k]
+    for k in names:
+        stderr[k] = math.degrees(math.sqrt(max(np.linalg.eigvalsh(covs[k]))))
+    info = {"independent_rates": u, "residual_rms": resid, "covariance": covs, "covariance_gauss_newton": covs_gn,
+            "jackknife_scale": scales,
+            "collective_residual_rms": float(np.sqrt(np.mean((cr - u @ model.collective) ** 2)))}
+    return M, stderr, info
+
+
+#: time blocks of the mounting's jackknife, and the alternating passes of each delete-a-block fit
+#: (from the full record's solution)
+MOUNTING_BLOCKS = 10
+JACKKNIFE_ITERATIONS = 3
+
+
+def _log_rotation(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (rad) of a rotation matrix near identity."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def _alternate(W, cr, G, n7, M, sig_g, sig_c, gravity_pairs, iterations, fixed):
+    """Alternating least squares of :func:`refine_mounting` on band-passed channels: returns
+    ``M``, the rates ``u`` from every channel and the channel weights."""
+    names = list(W)
+    M, sig_g = dict(M), dict(sig_g)
+
     def rates(others):
         """Independent rates (n, 2) from the collective and the sensors ``others``."""
-        A = np.vstack([G[k] / sig_g[k] for k in others] + [model.collective[None, :] / sig_c])
+        A = np.vstack([G[k] / sig_g[k] for k in others] + [n7[None, :] / sig_c])
         Y = np.hstack([(W[k] @ M[k].T) / sig_g[k] for k in others] + [cr[:, None] / sig_c])
-        return np.linalg.lstsq(A, Y.T, rcond=None)[0].T
+        # A is 7 x 2 and the same for every sample: its pseudo-inverse once (lstsq on the
+        # n right-hand sides took 10 times longer)
+        return Y @ np.linalg.pinv(A).T
 
     for _ in range(iterations):
         for k in names:
@@ -313,20 +397,4 @@ def refine_mounting(model: RateModel, segments: dict, gyros: dict, collective_ra
         u = rates(names)
         for k in (() if fixed else names):
             sig_g[k] = max(float(np.sqrt(np.mean((W[k] @ M[k].T - u @ G[k].T) ** 2))), 1e-12)
-    stderr, resid = {}, {}
-    inflation = (0.5 * rate) / (12.0 - 0.3)
-    for k in names:
-        r_seg = W[k] @ M[k].T
-        e = r_seg - u @ G[k].T
-        s2 = float(np.mean(e * e))
-        # d(M r)/d(theta) = -[M r]x : information sum [Mr]x^T [Mr]x = sum (|Mr|^2 I - Mr Mr^T)
-        H = np.sum(np.einsum("ni,ni->n", r_seg, r_seg)) * np.eye(3) - r_seg.T @ r_seg
-        if gravity_pairs and k in gravity_pairs:
-            up_b = gravity_pairs[k][1] / np.linalg.norm(gravity_pairs[k][1])
-            H = H + float(np.sum(r_seg * r_seg)) * (np.eye(3) - np.outer(up_b, up_b))
-        cov = s2 * inflation * np.linalg.inv(H)
-        stderr[k] = math.degrees(math.sqrt(max(np.linalg.eigvalsh(cov))))
-        resid[k] = math.sqrt(s2)
-    info = {"independent_rates": u, "residual_rms": resid,
-            "collective_residual_rms": float(np.sqrt(np.mean((cr - u @ model.collective) ** 2)))}
-    return M, stderr, info
+    return M, u, sig_g

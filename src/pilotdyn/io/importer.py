@@ -541,7 +541,11 @@ class ImportReport:
     alignment : dict
         Per sensor: ``rotation_deg`` used, ``metadata_rotation_deg``, ``change_deg`` (angle
         between the two), ``uncertainty_deg``, ``tilt_disagreement_deg`` (gravity from the
-        accelerometer against the orientation), ``statistical_deg``, ``method``.
+        accelerometer against the orientation), ``statistical_deg``, ``method``; a kinematic
+        mounting also ``covariance_deg2`` ((3, 3) deg^2, the rotation error in sensor axes,
+        ``M_est = M_true exp([delta]x)``; ``uncertainty_deg`` is the square root of its
+        largest eigenvalue), ``covariance_scale`` (the jackknife's variance ratio to
+        Gauss-Newton) and ``uncertainty_clock_deg``.
     notes : list of str
     """
 
@@ -799,9 +803,15 @@ def _with_clock_in_mounting(meta, lag: float, stderr: float, report) -> None:
     for name in kinematic:
         a = report.alignment[name]
         plus, minus = (Rotation.from_rotvec(np.radians(e[name]["rotation_deg"])) for e in ends)
-        part = 0.5 * float(np.degrees((plus.inv() * minus).magnitude()))
-        a["uncertainty_clock_deg"] = part
-        a["uncertainty_deg"] = math.hypot(a["uncertainty_deg"], part)
+        # half the rotation between the two, sensor axes: the first-order response to 1 sigma
+        half = 0.5 * np.degrees((plus.inv() * minus).as_rotvec())
+        a["uncertainty_clock_deg"] = float(np.linalg.norm(half))
+        if "covariance_deg2" in a:
+            cov = np.asarray(a["covariance_deg2"]) + np.outer(half, half)
+            a["covariance_deg2"] = cov.tolist()
+            a["uncertainty_deg"] = float(np.sqrt(np.linalg.eigvalsh(cov)[-1]))
+        else:
+            a["uncertainty_deg"] = math.hypot(a["uncertainty_deg"], a["uncertainty_clock_deg"])
 
 
 def _declared(alignment: dict | None, meta: _Metadata) -> dict | None:
@@ -1189,9 +1199,14 @@ def _positions(meta: _Metadata, mech, mounts, ch: _Channels, R_WS: dict, rate: f
 
 
 def _alignment_sigmas(report: "ImportReport") -> dict:
-    """One standard deviation of each alignment estimate, for :attr:`Experiment.alignment`."""
+    """One standard deviation of each alignment estimate, for :attr:`Experiment.alignment`:
+    ``mounting_deg`` (largest principal sigma per sensor, deg), ``mounting_covariance_deg2``
+    (per kinematic mounting, the (3, 3) covariance in sensor axes, deg^2), ``clock_offset_s``,
+    ``gyro_bias`` (rad/s per axis) and ``noise_at_rest``."""
     out = {"mounting_deg": {n: float(a["uncertainty_deg"]) for n, a in report.alignment.items()
                             if a.get("uncertainty_deg")},
+           "mounting_covariance_deg2": {n: a["covariance_deg2"] for n, a in report.alignment.items()
+                                        if a.get("covariance_deg2") is not None},
            "gyro_bias": dict(report.gyro_bias_stderr),
            # not alignment: the noise at rest, for the noise draws of pilotdyn.estimation.uncertainty
            "noise_at_rest": ({"gyro": dict(report.gyro_noise), "collective": report.collective_noise}
@@ -1303,7 +1318,7 @@ def _kinematic_mounting(mech, mounts, meta_mounts, gyro, sf, collective, time, r
     """Refine the static mounting with the gyroscopes and the collective (issue 17)."""
     from scipy.interpolate import CubicSpline
 
-    from ..estimation.calibration import band, rate_model, refine_mounting
+    from ..estimation.calibration import MOUNTING_BLOCKS, band, rate_model, refine_mounting
 
     segs = {m.name: m.segment for m in mounts}
     model = rate_model(mech, set(segs.values()))
@@ -1315,7 +1330,8 @@ def _kinematic_mounting(mech, mounts, meta_mounts, gyro, sf, collective, time, r
     pairs = {m.name: (sf[m.name][static[0]:static[1]].mean(axis=0),
                       W_R_seg[m.name].T @ np.array([0.0, 0.0, 1.0])) for m in mounts}
     M, stderr, info = refine_mounting(model, segs, {n: gyro[n][moving] for n in IMUS}, c_rate[moving],
-                                      rate, {m.name: m.rotation_matrix for m in mounts}, pairs, noise)
+                                      rate, {m.name: m.rotation_matrix for m in mounts}, pairs, noise,
+                                      jackknife_blocks=MOUNTING_BLOCKS)
     out = []
     for m, m_meta in zip(mounts, meta_mounts):
         entry = report.alignment[m.name]
@@ -1324,6 +1340,10 @@ def _kinematic_mounting(mech, mounts, meta_mounts, gyro, sf, collective, time, r
                      uncertainty_deg=stderr[m.name], kinematic_residual=info["residual_rms"][m.name],
                      gyro_noise=noise[m.name], residual_to_noise=ratio)
         new = ImuMount(m.name, m.segment, m.offset, Rotation.from_matrix(M[m.name]).as_rotvec())
+        # the covariance in sensor axes (M_est = M_true exp([delta]x)): delta = M^T theta
+        Mk = M[m.name]
+        entry["covariance_deg2"] = (np.degrees(1.0) ** 2 * Mk.T @ info["covariance"][m.name] @ Mk).tolist()
+        entry["covariance_scale"] = info["jackknife_scale"][m.name]
         entry["rotation_deg"] = np.degrees(new.rotation).tolist()
         entry["change_deg"] = math.degrees(Rotation.from_matrix(
             m_meta.rotation_matrix.T @ new.rotation_matrix).magnitude())

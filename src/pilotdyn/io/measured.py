@@ -320,6 +320,7 @@ def _write_sensor(folder: Path, ch, mount, nominal, idx: np.ndarray, imp: Imperf
     write_xsens(path, {key: value[keep] for key, value in channels.items()},
                 update_rate_hz=imp.xsens_rate_hz, device_id=DEVICE_IDS[mount.name], layout="mt4")
     err, excited = hidden["orientation_error"], _rest_samples(imp).stop
+    rest = max(1, int(round(imp.static_duration * imp.xsens_rate_hz)))
     return path, {
         "segment": mount.segment, "rotation_deg": np.degrees(mount.rotation).tolist(),
         "offset": mount.offset.tolist(),
@@ -329,6 +330,9 @@ def _write_sensor(folder: Path, ch, mount, nominal, idx: np.ndarray, imp: Imperf
             nominal.rotation_matrix.T @ mount.rotation_matrix).magnitude())),
         "offset_error": float(np.linalg.norm(mount.offset - nominal.offset)),
         "gyro_bias_mean": hidden["gyro_bias"].mean(axis=0).tolist(),
+        # over the static interval (what a mean at rest estimates) and over the excitation
+        "gyro_bias_rest_mean": hidden["gyro_bias"][:rest].mean(axis=0).tolist(),
+        "gyro_bias_excited_mean": hidden["gyro_bias"][rest:].mean(axis=0).tolist(),
         "acc_bias_mean": hidden["acc_bias"].mean(axis=0).tolist(),
         "initial_heading_error_deg": hidden["heading_error"],
         "orientation_error_rms_deg": float(np.degrees(np.sqrt(np.mean(err**2)))),

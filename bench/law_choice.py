@@ -163,14 +163,10 @@ def main():
     from pilotdyn.progress import progress_bar
 
     results = []
-    bar = progress_bar(len(tasks), None)
-    with ProcessPoolExecutor(a.jobs) as pool:
+    with progress_bar(len(tasks), None) as bar, ProcessPoolExecutor(a.jobs) as pool:
         for r in pool.map(one, tasks):
             results.append(r)
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+            bar.update(1)
     wall = time.perf_counter() - t0
     print(f"{len(tasks)} records in {wall:.0f} s wall ({a.jobs} processes)")
     print("| family | noise | true family chosen | chosen instead |")

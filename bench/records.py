@@ -18,7 +18,6 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,17 +28,14 @@ from pilotdyn.io.scenario import load_scenario
 from pilotdyn.progress import progress_bar
 from pilotdyn.simulation.measurement import apply_measurement_noise
 from pilotdyn.simulation.run import run_scenario
+from pilotdyn.studies.design import reference_postures
 
 HERE = Path(__file__).resolve().parent
 
 
 def default_scenarios():
-    base = load_scenario(HERE / "cases" / "female-lvo.toml")
-    c0 = base.model.cockpit.collective
-    h = np.asarray(c0.hinge, dtype=float)
-    variants = [{}, {"elevation": np.deg2rad(50.0)}, {"hinge": h + [0, 0, 0.06]}, {"hinge": h + [-0.06, 0, 0]}]
-    return [replace(base, model=replace(base.model, cockpit=replace(base.model.cockpit, collective=replace(c0, **v))))
-            .with_test(excitation=replace(base.test.excitation, seed=10 + i)) for i, v in enumerate(variants)]
+    """The four default records: reference_postures of the female case."""
+    return reference_postures(load_scenario(HERE / "cases" / "female-lvo.toml"))
 
 
 def main(argv=None):
@@ -76,8 +72,7 @@ def main(argv=None):
     vals, ses, imp_err, chi2s, flagged = [], [], [], [], []
     bar = progress_bar(a.seeds, None, "seeds", "seed")
     for seed in range(1, a.seeds + 1):
-        if bar is not None:
-            bar.update(1)
+        bar.update(1)
         motions, seats = [], []
         for r, (sc, ex, mech) in enumerate(recs):
             exp = ex if a.level == "none" else apply_measurement_noise(ex, a.level, 1000 * seed + r, sc.test.noise.cutoff, "all")
@@ -92,6 +87,7 @@ def main(argv=None):
         ses.append(res.stderr)
         d = res.to_dict(None, [ex.truth.law for _, ex, _ in recs], [m for _, _, m in recs], g)
         imp_err.append(max(rec["impedance"]["largest_error_percent"] for rec in d["records"]))
+    bar.close()
     vals, ses = np.array(vals), np.array(ses)
     ref = np.array([truth.parameter_value(p) for p in res.parameters])
     err = 100 * (vals - ref) / ref

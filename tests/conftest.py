@@ -7,6 +7,7 @@ import pytest
 
 from pilotdyn.io.scenario import load_preset
 from pilotdyn.simulation.run import run_scenario
+from pilotdyn.studies.design import reference_postures
 
 
 
@@ -17,13 +18,9 @@ def short(name, duration=4.0, sample_rate=200.0, **kw):
 
 def postures(name="table12-xyz", duration=6.0):
     """Four records of one arm at four collective positions (the preset's; the lever at 50 deg;
-    the hinge 6 cm up; 6 cm forward), each with its own excitation seed (10 to 13)."""
-    s = short(name, duration=duration)
-    c0 = s.model.cockpit.collective
-    h = np.asarray(c0.hinge, dtype=float)
-    variants = [{}, {"elevation": np.deg2rad(50.0)}, {"hinge": h + [0, 0, 0.06]}, {"hinge": h + [-0.06, 0, 0]}]
-    return [replace(s, model=replace(s.model, cockpit=replace(s.model.cockpit, collective=replace(c0, **v))))
-            .with_test(excitation=replace(s.test.excitation, seed=10 + i)) for i, v in enumerate(variants)]
+    the hinge 6 cm up; 6 cm aft), each with its own excitation seed (10 to 13):
+    :func:`pilotdyn.studies.design.reference_postures` of the shortened preset."""
+    return reference_postures(short(name, duration=duration))
 
 
 @pytest.fixture(scope="session")

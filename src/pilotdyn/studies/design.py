@@ -50,7 +50,7 @@ from ..simulation.measurement import apply_measurement_noise
 from ..simulation.run import run_scenario
 
 __all__ = ["Candidate", "Design", "candidates", "design_records", "scenario_text", "ELEVATIONS_DEG",
-           "HINGE_OFFSETS", "EXCITATIONS", "excitation_label"]
+           "HINGE_OFFSETS", "EXCITATIONS", "excitation_label", "reference_postures"]
 
 #: deg, lever elevations tried.
 ELEVATIONS_DEG = (25.0, 35.0, 45.0, 55.0)
@@ -101,6 +101,33 @@ class Candidate:
     elbow_deg: float
     wrist_deg: float
     note: str = ""
+
+
+def reference_postures(scenario) -> list:
+    """The four records of one arm that several-record runs take when no design is given.
+
+    The collective positions of issue 15: the scenario's own, the lever at 50 deg elevation,
+    the hinge 6 cm higher and the hinge 6 cm aft (seat frame, X forward, Z up); record ``i``
+    has the scenario's excitation with seed ``10 + i``. Used by ``bench/records.py`` and the
+    tests of several records (a fixed design, not the D-optimal one of :func:`design_records`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The arm, cockpit and test of the first record.
+
+    Returns
+    -------
+    list of Scenario
+        Four scenarios, differing in ``model.cockpit.collective`` (elevation, rad; hinge, m)
+        and ``test.excitation.seed``; their stored ``text`` is the given scenario's.
+    """
+    c0 = scenario.model.cockpit.collective
+    h = np.asarray(c0.hinge, dtype=float)
+    variants = [{}, {"elevation": np.deg2rad(50.0)}, {"hinge": h + [0, 0, 0.06]}, {"hinge": h + [-0.06, 0, 0]}]
+    return [replace(scenario, model=replace(scenario.model, cockpit=replace(scenario.model.cockpit,
+                                                                              collective=replace(c0, **v))))
+            .with_test(excitation=replace(scenario.test.excitation, seed=10 + i)) for i, v in enumerate(variants)]
 
 
 def _toml_value(v) -> str:

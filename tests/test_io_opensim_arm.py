@@ -21,7 +21,7 @@ from pilotdyn.simulation.experiment import simulate
 pytest.importorskip("opensim")
 
 from pilotdyn.io.opensim import prescribed_seat_motion, simulate_arm_osim, write_arm_osim  # noqa: E402
-from pilotdyn.model.osim_arm import load_osim_arm  # noqa: E402
+from pilotdyn.model.osim_arm import load_osim_arm, rotation_matrix  # noqa: E402
 
 DURATION, RATE = 2.0, 200.0
 G = np.array([0.0, 0.0, -9.81])  # OpenSim's customary gravity, not pilotdyn's standard one
@@ -48,6 +48,18 @@ def exported(tmp_path_factory):
 def opensim_run(exported):
     s, mech, law, sm, path = exported
     return simulate_arm_osim(path, DURATION, RATE, accuracy=1e-11, progress=False)
+
+
+def test_rotation_matrix_of_a_simtk_transform():
+    """The one reader of a SimTK rotation (osim_arm's placements, io.opensim's IMU frames)
+    against scipy's rotation of the same angle about the same axis."""
+    import opensim as osim
+
+    axis, angle = np.array([1.0, 2.0, 3.0]), 0.7
+    R = osim.Rotation()
+    R.setRotationFromAngleAboutNonUnitVector(angle, osim.Vec3(*axis))
+    M = rotation_matrix(osim.Transform(R, osim.Vec3(0.1, 0.2, 0.3)))
+    assert_allclose(M, Rotation.from_rotvec(angle * axis / np.linalg.norm(axis)).as_matrix(), atol=1e-15)
 
 
 def test_export_reads_back_as_the_same_mechanism(exported):

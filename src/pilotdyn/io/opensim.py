@@ -541,11 +541,6 @@ def _imu_components(osim, model) -> dict:
     return imus
 
 
-def _rotation_matrix(X) -> np.ndarray:
-    """The (3, 3) rotation of a SimTK ``Transform``."""
-    return np.array([[X.R().get(a, b) for b in range(3)] for a in range(3)])
-
-
 def _integrate(osim, model, state, time, accuracy, seat_body, coll, imus, bar):
     """OpenSim's ``Manager`` run from ``state`` over ``time`` (s), the channels at each sample
     (``bar``: the progress bar to advance, :func:`pilotdyn.progress.progress_bar`'s).
@@ -559,6 +554,8 @@ def _integrate(osim, model, state, time, accuracy, seat_body, coll, imus, bar):
         Per IMU, ``p`` (n, 3) m and ``R`` (n, 3, 3) of its frame in ground, ``f`` (n, 3)
         m/s^2 and ``w`` (n, 3) rad/s, its accelerometer and gyroscope signals (sensor axes).
     """
+    from ..model.osim_arm import rotation_matrix
+
     n = time.size
     out = {k: np.empty((n, 3)) for k in ("seat_p", "seat_a")}
     out["coll"] = np.empty(n)
@@ -582,7 +579,7 @@ def _integrate(osim, model, state, time, accuracy, seat_body, coll, imus, bar):
             X = osim.PhysicalFrame.safeDownCast(imu.getConnectee("frame")).getTransformInGround(state)
             c = ch[name]
             c["p"][i] = X.p().to_numpy()
-            c["R"][i] = _rotation_matrix(X)
+            c["R"][i] = rotation_matrix(X)
             c["f"][i] = vec3(imu.getOutput("accelerometer_signal")).getValue(state).to_numpy()
             c["w"][i] = vec3(imu.getOutput("gyroscope_signal")).getValue(state).to_numpy()
         bar.n = float(t)
@@ -594,6 +591,7 @@ def _imu_mounts(osim, imus: dict) -> tuple:
     """The mountings of the IMUs' frames: body, offset and rotation (vector) in its frame."""
     from scipy.spatial.transform import Rotation
 
+    from ..model.osim_arm import rotation_matrix
     from ..model.sensors import ImuMount
 
     mounts = []
@@ -601,7 +599,7 @@ def _imu_mounts(osim, imus: dict) -> tuple:
         frame = osim.PhysicalFrame.safeDownCast(imu.getConnectee("frame"))
         X = frame.findTransformInBaseFrame()
         mounts.append(ImuMount(name, frame.findBaseFrame().getName(), X.p().to_numpy(),
-                               Rotation.from_matrix(_rotation_matrix(X)).as_rotvec()))
+                               Rotation.from_matrix(rotation_matrix(X)).as_rotvec()))
     return tuple(mounts)
 
 

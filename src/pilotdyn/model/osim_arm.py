@@ -49,7 +49,7 @@ from ..errors import ConfigurationError
 from .mechanism import COORDINATES, Mechanism
 from .sensors import ImuMount
 
-__all__ = ["OsimArm", "load_osim_arm", "read_mapping", "opensim_module", "ARM_JOINTS"]
+__all__ = ["OsimArm", "load_osim_arm", "read_mapping", "opensim_module", "rotation_matrix", "ARM_JOINTS"]
 
 #: pilotdyn's role of each joint -> the joint name looked for in the model by default
 ARM_JOINTS = {"shoulder": "shoulder", "elbow": "elbow", "wrist": "wrist", "collective": "collective"}
@@ -168,10 +168,26 @@ def opensim_module():
     return opensim
 
 
+def rotation_matrix(transform) -> np.ndarray:
+    """The rotation of a SimTK ``Transform`` (OpenSim's frame placements).
+
+    Parameters
+    ----------
+    transform : opensim.Transform
+        E.g. ``frame.getTransformInGround(state)``: the frame's placement in ground.
+
+    Returns
+    -------
+    ndarray of shape (3, 3)
+        ``transform.R()`` (its columns the frame's axes in the parent frame).
+    """
+    R = transform.R()
+    return np.array([[R.get(i, k) for k in range(3)] for i in range(3)])
+
+
 def _se3(transform) -> pin.SE3:
-    R = np.array([[transform.R().get(i, k) for k in range(3)] for i in range(3)])
     p = np.array([transform.p().get(i) for i in range(3)])
-    return pin.SE3(R, p)
+    return pin.SE3(rotation_matrix(transform), p)
 
 
 def _vec(v) -> np.ndarray:

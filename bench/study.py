@@ -20,7 +20,8 @@ is the sum of the rows' ``cpu_time`` over the cases. The load average is printed
 each run: on a machine shared with other work the figures are upper bounds.
 
 ``--write`` rewrites the section of ``docs/performance.md`` headed below (other sections are
-kept). A script, not a test: it asserts nothing about speed.
+kept); with ``--no-study`` the section's part 2 as the page has it is kept, with the date it was
+measured on. A script, not a test: it asserts nothing about speed.
 """
 
 from __future__ import annotations
@@ -108,6 +109,8 @@ def one_case(runs: int) -> dict:
         w, c, _ = _timed(case, runs)
         rows["one noisy case, ID+KIN (run_case, nothing cached)"] = w
         cpu["one noisy case, ID+KIN (run_case, nothing cached)"] = c
+        label = "the same case less the simulation (its median less simulate's)"
+        rows[label], cpu[label] = w - rows["simulate (30 s)"], c - cpu["simulate (30 s)"]
         # the cases of one grid point of the study below, as a task runs them: simulated once
         text, _ = study_file(POINT_SEEDS * 20)
         point = [r for r in st.study_cases(st.parse_study(text, "bench.toml"))
@@ -163,6 +166,30 @@ def run_study(text: str, workers: int, folder: Path) -> dict:
             "load_before": before, "load_after": _load()}
 
 
+def kept_study_part(doc: Path = DOC) -> list[str]:
+    """Part 2 of this section as the page has it (``--no-study --write`` keeps it): its lines from
+    ``Part 2:`` to the machine, headed by the date of the run that measured them; empty when
+    the page has none."""
+    if not doc.exists():
+        return []
+    lines = doc.read_text(encoding="utf-8").splitlines()
+    try:
+        start = lines.index(SECTION)
+    except ValueError:
+        return []
+    end = next((j for j in range(start + 1, len(lines)) if lines[j].startswith("## ")), len(lines))
+    body = lines[start + 1:end]
+    first = next((i for i, ln in enumerate(body) if ln.startswith("Part 2:")), None)
+    if first is None:
+        return []
+    last = next((i for i in range(first, len(body)) if body[i] == "Machine:"), len(body))
+    date = next((ln[len("- date: "):] for ln in body if ln.startswith("- date: ")), "an earlier run")
+    part = body[first:last]
+    while part and not part[-1].strip():
+        part.pop()
+    return [f"Part 2 is not rerun here (`--no-study`): as measured on {date}, with the tree of that date.", ""] + part + [""]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5, help="runs of each stage (median)")
@@ -170,7 +197,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", default="1,2",
                     help="worker counts to run the study with, comma-separated (default 1,2: the scaling)")
     ap.add_argument("--no-stages", action="store_true", help="skip part 1 (the stages of one case)")
-    ap.add_argument("--no-study", action="store_true", help="skip part 2 (the study on the workers)")
+    ap.add_argument("--no-study", action="store_true",
+                    help="skip part 2 (the study on the workers); with --write the page's part 2 is kept, dated")
     ap.add_argument("--write", action="store_true", help=f"rewrite '{SECTION}' in {DOC}")
     args = ap.parse_args(argv)
     try:
@@ -194,6 +222,8 @@ def main(argv=None) -> int:
         lines += [f"| {k} | {one['wall'][k]:.3f} | {one['cpu'][k]:.3f} |" for k in one["wall"]]
         lines += ["", f"Closure violation of the simulated truth: {max(one['closure']):.1e}; noise-free "
                   f"reconstruction against the truth: {one['reconstruction_error']:.1e} rad.", ""]
+    if not runs and args.no_study and args.write:
+        lines += kept_study_part()
     if runs:
         lines += [f"Part 2: a study of {n} cases (`table6`, 30 s records; grid noise.level low/high x subject.height "
               f"{HEIGHTS[0]}..{HEIGHTS[-1]} m x motion direct/kinematic, {n // 20} seeds: {len(HEIGHTS)} exact "

@@ -18,7 +18,10 @@ collective turns at ``c' = n_7 . u``.
   Wahba problem, with the static gravity direction as one heavily weighted pair).
 
 Both give an uncertainty from the residual and the sensitivity (Gauss-Newton), inflated by
-the ratio of the Nyquist band to the analysis band (the filtered residual is correlated).
+the ratio of the Nyquist band to the analysis band (the filtered residual is correlated), and
+measured by a delete-a-block jackknife: the lag's standard error (with the noise at rest) is
+the jackknife's (with its t factor), the mounting's 3 x 3 covariance the Gauss-Newton shape
+at the jackknife's scale.
 """
 
 from __future__ import annotations
@@ -311,7 +314,7 @@ def refine_mounting(model: RateModel, segments: dict, gyros: dict, collective_ra
         sig_g = {k: max(float(np.std(W[k])), 1e-12) for k in names}
         sig_c = max(float(np.std(cr)), 1e-12) * 0.05
     M, u, sig_g = _alternate(W, cr, G, model.collective, M, sig_g, sig_c, gravity_pairs, iterations, fixed)
-    stderr, resid, covs, covs_gn = {}, {}, {}, {}
+    stderr, resid, covs_gn = {}, {}, {}
     inflation = (0.5 * rate) / (12.0 - 0.3)
     for k in names:
         r_seg = W[k] @ M[k].T

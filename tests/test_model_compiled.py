@@ -183,3 +183,38 @@ def test_divergence_is_reported_with_its_time():
         simulate(mech, bad, t.excitation, s.model.mounts, engine="compiled", **kw)
     with pytest.raises((SimulationError, ConfigurationError)):
         simulate(mech, bad, t.excitation, s.model.mounts, engine="pinocchio", **kw)
+
+
+def test_kernels_compile_without_a_writable_cache(monkeypatch):
+    """When numba finds no writable cache directory (its RuntimeError at decoration), the
+    kernels are compiled in the process instead; a fresh process with a NUMBA_CACHE_DIR that
+    cannot be created still runs them."""
+    import subprocess
+    import sys
+
+    import numba
+
+    calls = []
+    real = numba.njit
+
+    def njit(*args, **kw):
+        calls.append(kw.get("cache", False))
+        if kw.get("cache"):
+            raise RuntimeError("cannot cache function: no locator available")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(numba, "njit", njit)
+
+    def twice(x):
+        return 2.0 * x
+
+    assert compiled._jit(twice)(1.5) == 3.0 and calls[:2] == [True, False]
+    code = ("import numpy as np; from pilotdyn.model import compiled as c; "
+            "from pilotdyn.io.scenario import load_preset; "
+            "m = load_preset('table6').model.build_mechanism(); "
+            "print(c.closure(c.compiled_model(m), m.q0())[0].max())")
+    env = {**__import__("os").environ, "NUMBA_CACHE_DIR": "/proc/no-such-dir/numba"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert abs(float(out.stdout.split()[-1])) < 1e-12

@@ -702,48 +702,43 @@ def _integrate(x, QVA, worst, gravity_rows, k_start, k_stop, n_samples, substeps
         for j in range(substeps):
             if j > 0:
                 i2 += 2
-            # stage 1 at the step start
-            for i in range(n2):
-                xs[0, i] = x[i]
-            _law_torque(xs[0, :nv], xs[0, nv:], neg_k, neg_r, neg_m0, tau)
-            if not _constrained_acceleration(xs[0, :nv], xs[0, nv:], tau, gravity_rows[i2], parents,
-                                             axes, idx_v, placement_R, placement_p, mass, lever,
-                                             inertia, armature, weld_joints, weld_R, weld_p,
-                                             baumgarte, ws, acc):
-                return STATUS_SINGULAR, k
-            for i in range(nv):
-                ds[0, i] = xs[0, nv + i]
-                ds[0, nv + i] = acc[i]
-            if j == 0:
-                big = 0.0
-                finite = True
-                for i in range(nv):
-                    QVA[k, i] = x[i]
-                    QVA[k, nv + i] = x[nv + i]
-                    QVA[k, n2 + i] = acc[i]
-                    big = max(big, abs(x[i]))
-                    if not math.isfinite(acc[i]):
-                        finite = False
-                # diverged: a non-finite acceleration or |q_i| > 10 rad
-                if not finite or not big <= 10.0:
-                    return STATUS_DIVERGED, k
-                if k == n_samples:
-                    return STATUS_OK, k
-            # stages 2 to 4 (classical Runge-Kutta 4; all joints revolute, so q + dq is exact)
-            for s in range(1, 4):
-                c = h if s == 3 else hh
-                for i in range(n2):
-                    xs[s, i] = x[i] + ds[s - 1, i] * c
-                row = gravity_rows[i2 + 1] if s < 3 else gravity_rows[i2 + 2]
+            # classical Runge-Kutta 4 (all joints revolute, so q + dq is exact): the stages at
+            # x, x + (h/2) d1, x + (h/2) d2, x + h d3, the seat's motion at t, t + h/2, t + h
+            for s in range(4):
+                if s == 0:
+                    for i in range(n2):
+                        xs[0, i] = x[i]
+                    row = i2
+                else:
+                    c = h if s == 3 else hh
+                    for i in range(n2):
+                        xs[s, i] = x[i] + ds[s - 1, i] * c
+                    row = i2 + 1 if s < 3 else i2 + 2
                 _law_torque(xs[s, :nv], xs[s, nv:], neg_k, neg_r, neg_m0, tau)
-                if not _constrained_acceleration(xs[s, :nv], xs[s, nv:], tau, row, parents, axes,
-                                                 idx_v, placement_R, placement_p, mass, lever,
-                                                 inertia, armature, weld_joints, weld_R, weld_p,
-                                                 baumgarte, ws, acc):
+                if not _constrained_acceleration(xs[s, :nv], xs[s, nv:], tau, gravity_rows[row],
+                                                 parents, axes, idx_v, placement_R, placement_p,
+                                                 mass, lever, inertia, armature, weld_joints,
+                                                 weld_R, weld_p, baumgarte, ws, acc):
                     return STATUS_SINGULAR, k
                 for i in range(nv):
                     ds[s, i] = xs[s, nv + i]
                     ds[s, nv + i] = acc[i]
+                if s == 0 and j == 0:
+                    # the output sample: store [q, v, q̈], check, stop after the last
+                    big = 0.0
+                    finite = True
+                    for i in range(nv):
+                        QVA[k, i] = x[i]
+                        QVA[k, nv + i] = x[nv + i]
+                        QVA[k, n2 + i] = acc[i]
+                        big = max(big, abs(x[i]))
+                        if not math.isfinite(acc[i]):
+                            finite = False
+                    # diverged: a non-finite acceleration or |q_i| > 10 rad
+                    if not finite or not big <= 10.0:
+                        return STATUS_DIVERGED, k
+                    if k == n_samples:
+                        return STATUS_OK, k
             # x += (h/6) (d1 + 2 d2 + 2 d3 + d4), summed in that order
             for i in range(n2):
                 x[i] += (((ds[0, i] + ds[1, i] * 2.0) + ds[2, i] * 2.0) + ds[3, i]) * h6

@@ -55,6 +55,7 @@ def test_acceleration_matches_pinocchio_constraint_dynamics(preset, baumgarte):
         ref = _pinocchio_acceleration(mech, qi, vi, ti, gi)
         got = compiled.constrained_acceleration(cm, qi, vi, ti, gi)
         worst = max(worst, np.max(np.abs(got - ref)) / np.max(np.abs(ref)))
+    print(f"{preset}, Baumgarte {baumgarte}: largest |q̈ - q̈_pinocchio| / max |q̈| = {worst:.1e}")
     assert worst < 1e-10
 
 

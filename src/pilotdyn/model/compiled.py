@@ -2,9 +2,9 @@
 
 :func:`pilotdyn.simulation.experiment.simulate` integrates about 24 000 constrained
 forward-dynamics evaluations for a 30 s record. Through Pinocchio's Python bindings each
-``constraintDynamics`` call costs about 12 µs on the project's machine (``docs/performance.md``),
-most of it the call's own overhead: 0.29 s for the evaluations alone, twice the target of a
-whole simulation. This module computes the same quantities with ``numba``-compiled loops over
+``constraintDynamics`` call costs about 7.5 µs CPU on the project's machine, most of it the
+call's own overhead: 0.18 s for the evaluations alone, more than the 0.15 s wanted for the
+whole simulation (``docs/performance.md``). This module computes the same quantities with ``numba``-compiled loops over
 plain arrays extracted once from the mechanism's Pinocchio model, and runs the whole
 Runge-Kutta loop (stages, closure restore, divergence checks) in compiled code.
 
@@ -15,8 +15,8 @@ with its Baumgarte gains, and the linear joint laws ``m = m0 + k q + r q̇`` (``
 the first coordinates. :func:`compiled_model` says why a mechanism is not supported;
 ``simulate`` then keeps Pinocchio's path.
 
-The algorithms are Pinocchio's ``constraintDynamics`` (``src/algorithm/constrained-dynamics.hxx``
-of Pinocchio 3/4), all spatial quantities in the world (seat) frame at its origin, vectors
+The algorithms are those of Pinocchio's ``constraintDynamics`` (``constrained-dynamics.hxx`` of
+Pinocchio 4.1; CRBA and RNEA as in Featherstone 2008, ``docs/references.md``), all spatial quantities in the world (seat) frame at its origin, vectors
 ordered ``[linear, angular]``:
 
 * forward pass: joint placements ``oMi = oMparent · jointPlacement · R_axis(q_i)``, motion
@@ -36,13 +36,14 @@ ordered ``[linear, angular]``:
   (``tests/test_model_compiled.py``).
 
 The closure restore after each output sample is :meth:`Mechanism.restore_step`'s: one
-minimum-norm Gauss-Newton step ``q -= Jᵀ (J Jᵀ)⁻¹ r`` on the 6 closure equations, the velocity
+minimum-norm Gauss-Newton step ``q -= Jᵀ (J Jᵀ)⁻¹ r`` on the 6 closure equations (the paper's
+Eq. 7 with an isotropic ``K``, the Moore-Penrose pseudo-inverse), the velocity
 made tangent with the Jacobian at the new ``q`` (``v -= Jᵀ (J Jᵀ)⁻¹ J v``), and Gauss-Newton to
 the tolerance when the residual exceeds ``fallback``.
 
 Compiled functions are cached on disk (``numba``'s ``cache=True``: next to this file, or in
 ``NUMBA_CACHE_DIR``, or numba's user-wide cache directory); when none of them is writable they
-are compiled in each process instead (a few seconds, ``docs/performance.md``).
+are compiled in each process instead (about 20 s of CPU, ``docs/performance.md``).
 """
 
 from __future__ import annotations
@@ -623,7 +624,7 @@ def _restore_step(q, v, parents, axes, idx_v, placement_R, placement_p, weld_joi
         r_before[i] = r[i]
         rr += r[i] * r[i]
     if rr <= fallback * fallback:
-        # one Gauss-Newton step, then the residual and Jacobian at the new q
+        # one Gauss-Newton step (minimum norm, Eq. 7 with K = I), then r and J at the new q
         if not _min_norm(J, r, dq, D, y):
             return STATUS_SINGULAR
         for c in range(nv):

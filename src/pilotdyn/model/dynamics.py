@@ -176,7 +176,9 @@ def imposed_law(mechanism: Mechanism, law: JointLaw, gravity: np.ndarray,
 class Dynamics:
     """Constrained forward dynamics q̈(q, q̇, a_seat), one Pinocchio call per evaluation.
 
-    The hot path of :func:`simulate` (about 48 000 evaluations for 30 s), so it allocates
+    The hot path of :func:`simulate`'s ``pinocchio`` engine (24 000 evaluations for 30 s at
+    5 ms steps; nonlinear laws and arm models the compiled engine of
+    :mod:`pilotdyn.model.compiled` does not run), so it allocates
     nothing but Pinocchio's result: the fictitious gravity is written straight into
     ``model.gravity`` (a view on the model's memory) and the law's torque
     ``-(m0 + k q + r q̇)`` is formed in place as ``(-m0) + (-k) q + (-r) q̇``, which is the

@@ -249,19 +249,16 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
     if _engine(mechanism, law, engine) == "compiled":
         from ..model.compiled import compiled_model, integrate
 
-        bar = progress_bar(duration, progress)
-        try:
+        with progress_bar(duration, progress) as bar:
             # the closure violation of the stored samples comes with it (the restore's residual)
             QVA, worst = integrate(compiled_model(mechanism), law, mechanism.q0(),
                                    np.subtract(g, seat.acceleration), n_samples, substeps, h,
                                    sample_rate, projection_tolerance, bar=bar)
-        finally:
-            if bar is not None:
-                bar.close()
     else:
         dyn = Dynamics(mechanism, law, g)
-        QVA = _integrate(mechanism, dyn, seat.acceleration, n_samples, substeps, h, sample_rate,
-                         projection_tolerance, progress_bar(duration, progress))
+        with progress_bar(duration, progress) as bar:
+            QVA = _integrate(mechanism, dyn, seat.acceleration, n_samples, substeps, h, sample_rate,
+                             projection_tolerance, bar)
         worst = None
     nq = mechanism.nq
     Q, V, A = (np.ascontiguousarray(QVA[:, i * nq:(i + 1) * nq]) for i in range(3))
@@ -349,51 +346,47 @@ def _integrate(mechanism: Mechanism, dyn: Dynamics, seat_acc_grid: np.ndarray, n
     quick_q_sq = 100.0 * (1.0 - 1e-12)
     isfinite = math.isfinite
     update_every = max(1, n_samples // 200)
-    try:
-        for k in range(n_samples + 1):
-            # output sample k: restore the closure if needed, store, check
-            i2 = 2 * k * substeps
-            # restore the closure at every sample: one Gauss-Newton step on the positions and the
-            # velocity made tangent (its drift is what makes the reactions work), in place
-            restore_step(q1, v1, data, cdata, projection_tolerance)
-            evaluate(x1, q1, v1, a1, gravity_rows[i2])
-            QVA[k] = W[0]
-            # diverged: a non-finite acceleration or |q_i| > 10 rad; a finite a.a and a small
-            # q.q exclude both, the element-wise test runs only otherwise
-            if not (isfinite(a1.dot(a1)) and q1.dot(q1) < quick_q_sq) and (
-                    not np.all(np.isfinite(a1)) or np.abs(q1).max() > 10.0):
-                raise SimulationError(f"simulation diverged at t = {k / sample_rate:.3f} s")
-            if bar is not None and k % update_every == 0:
-                bar.n = k / sample_rate
-                bar.refresh()
-            if k == n_samples:
-                break
-            for j in range(substeps):
-                if j:
-                    i2 += 2
-                    evaluate(x1, q1, v1, a1, gravity_rows[i2])
-                # classical Runge-Kutta 4 on (q, v); all joints are revolute, so q + dq is exact
-                ah = gravity_rows[i2 + 1]
-                multiply(d1, c_half, tmp)
-                add(x1, tmp, x2)
-                evaluate(x2, q2, v2, a2, ah)
-                multiply(d2, c_half, tmp)
-                add(x1, tmp, x3)
-                evaluate(x3, q3, v3, a3, ah)
-                multiply(d3, c_full, tmp)
-                add(x1, tmp, x4)
-                evaluate(x4, q4, v4, a4, gravity_rows[i2 + 2])
-                # x += (h/6) (d1 + 2 d2 + 2 d3 + d4), summed in that order
-                multiply(d2, c_two, incr)
-                add(d1, incr, incr)
-                multiply(d3, c_two, tmp)
-                add(incr, tmp, incr)
-                add(incr, d4, incr)
-                multiply(incr, c_sixth, incr)
-                add(x1, incr, x1)
-    finally:
-        if bar is not None:
-            bar.close()
+    for k in range(n_samples + 1):
+        # output sample k: restore the closure if needed, store, check
+        i2 = 2 * k * substeps
+        # restore the closure at every sample: one Gauss-Newton step on the positions and the
+        # velocity made tangent (its drift is what makes the reactions work), in place
+        restore_step(q1, v1, data, cdata, projection_tolerance)
+        evaluate(x1, q1, v1, a1, gravity_rows[i2])
+        QVA[k] = W[0]
+        # diverged: a non-finite acceleration or |q_i| > 10 rad; a finite a.a and a small
+        # q.q exclude both, the element-wise test runs only otherwise
+        if not (isfinite(a1.dot(a1)) and q1.dot(q1) < quick_q_sq) and (
+                not np.all(np.isfinite(a1)) or np.abs(q1).max() > 10.0):
+            raise SimulationError(f"simulation diverged at t = {k / sample_rate:.3f} s")
+        if k % update_every == 0:
+            bar.n = k / sample_rate
+            bar.refresh()
+        if k == n_samples:
+            break
+        for j in range(substeps):
+            if j:
+                i2 += 2
+                evaluate(x1, q1, v1, a1, gravity_rows[i2])
+            # classical Runge-Kutta 4 on (q, v); all joints are revolute, so q + dq is exact
+            ah = gravity_rows[i2 + 1]
+            multiply(d1, c_half, tmp)
+            add(x1, tmp, x2)
+            evaluate(x2, q2, v2, a2, ah)
+            multiply(d2, c_half, tmp)
+            add(x1, tmp, x3)
+            evaluate(x3, q3, v3, a3, ah)
+            multiply(d3, c_full, tmp)
+            add(x1, tmp, x4)
+            evaluate(x4, q4, v4, a4, gravity_rows[i2 + 2])
+            # x += (h/6) (d1 + 2 d2 + 2 d3 + d4), summed in that order
+            multiply(d2, c_two, incr)
+            add(d1, incr, incr)
+            multiply(d3, c_two, tmp)
+            add(incr, tmp, incr)
+            add(incr, d4, incr)
+            multiply(incr, c_sixth, incr)
+            add(x1, incr, x1)
     return QVA
 
 

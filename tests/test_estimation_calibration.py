@@ -117,3 +117,14 @@ def test_mounting_covariance_covers_the_truth_in_3d(coloured):
     # 48 estimates: at 95 % true coverage, fewer than 41 covered has probability 0.5 %
     assert jc.fraction >= 41 / 48, (jc.fraction, jc.statistic)
     assert gn.fraction < 0.7 and gn.statistic.mean() > 1.5 * jc.statistic.mean()
+
+
+@pytest.mark.parametrize("decimals", [6, 9])
+def test_noise_free_channels_give_the_lag(decimals):
+    # no gyroscope noise at all: the covariance at rest is the text file's rounding (and zero
+    # on channels that read 0 at rest), whose generalised eigenvectors point at no signal
+    # unless the noise covariance is floored (a noise-free round trip gave -12.7 ms)
+    t, W, c, mask, rest = _record(0, 0.0042, noise=0.0)
+    W = np.round(W + 1e-7 * np.sin(np.arange(6) + t[:, None]), decimals)
+    d, se, _ = estimate_clock_offset(t, W, c, RATE, 0.05, mask, noise_mask=rest)
+    assert d == pytest.approx(0.0042, abs=1e-4)

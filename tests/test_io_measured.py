@@ -237,3 +237,16 @@ def test_chain_bootstrap_reaches_the_standard_errors(short_set, tmp_path):
     write_experiment(sim, short_set[0])
     assert main(["identify", str(sim), "--law", "lvi-bias", "--bootstrap", "2", "-o", str(tmp_path / "S.json")]) == 2
     assert not (tmp_path / "S.json").exists()
+
+
+def test_noise_free_round_trip_finds_the_clock_offset(tmp_path):
+    # without any sensor noise the gyroscopes' covariance at rest is the export's rounding:
+    # the clock offset came out -12.7 ms on the 30 s table6 record before the noise floor of
+    # estimation.calibration._signal_basis (it must be the drawn offset, as on noisy records)
+    exp = run_scenario(load_preset("table6").with_test(duration=8.0), progress=False)
+    imp = replace(load_imperfections("perfect"), clock_offset=0.05)
+    out = export_measured(exp, tmp_path / "set", imp, seed=3)
+    _, report = import_with_report(out.metadata)
+    assert abs(out.truth["clock_offset"]) > 0.005
+    # measured: 0.41 ms with the floor, 12.1 ms without
+    assert 1e3 * abs(report.clock["applied"] - out.truth["clock_offset"]) < 1.0, report.clock

@@ -117,14 +117,27 @@ def _lag_residual(spline, t, lag, Omega):
 SIGNAL_RANK = 2
 #: time blocks of the jackknife of the lag
 CLOCK_BLOCKS = 10
+#: floor of the gyroscopes' noise covariance in the signal basis, relative to the largest
+#: signal variance (:func:`_signal_basis`)
+NOISE_FLOOR = 1e-6
 
 
 def _signal_basis(Omega: np.ndarray, noise_cov: np.ndarray, rank: int) -> np.ndarray:
     """(k, rank): the ``rank`` directions of largest signal-to-noise of the channels
-    (generalised eigenvectors of ``Omega^T Omega`` against the noise covariance)."""
+    (generalised eigenvectors of ``Omega^T Omega`` against the noise covariance).
+
+    The noise covariance is floored at :data:`NOISE_FLOOR` times the largest signal variance:
+    on a record without gyroscope noise the covariance at rest is the text export's rounding
+    (eigenvalues 1e-18 to 1e-10 rad^2/s^2 against a signal's 4e-3), whose generalised
+    eigenvectors point at no signal (the lag of a noise-free round trip came out -12.7 ms);
+    with the floor they are the signal's principal directions. An MTx's noise (3e-5) is
+    4 orders of magnitude above it."""
     from scipy.linalg import eigh
 
-    _, V = eigh(Omega.T @ Omega, Omega.shape[0] * noise_cov)
+    n = Omega.shape[0]
+    signal = Omega.T @ Omega
+    floor = NOISE_FLOOR * float(np.linalg.eigvalsh(signal)[-1]) / n
+    _, V = eigh(signal, n * (noise_cov + floor * np.eye(noise_cov.shape[0])))
     return V[:, -rank:]
 
 

@@ -1,0 +1,278 @@
+"""Where the off-diagonal impedance errors of the virtual measured test come from (issue 17, item 4).
+
+table6's experiment exported with one family of imperfections at a time (the others as
+``perfect`` leaves them: ``FAMILY``), or with every family but one (``all-but-FAMILY``),
+imported with ``pilotdyn import``'s defaults and reduced to the plain route's gyro motion; the
+2x2 impedance on the independent coordinates (``estimation.impedance.identify_impedance``, as
+``pilotdyn identify`` makes it) is scored against the imposed law's. Without the chain
+bootstrap and the uncertainty parts, which do not move the estimate: a few seconds per record.
+
+Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 R01 R11):
+
+* ``families``: the families (``--families all`` or a comma list of names in FAMILIES and
+  ``all-but-NAME``);
+* ``oracle``: ``--families`` records imported as they are, with the true clock offset, with the
+  true mountings (rotation and offset), and with both (metadata edited; the truth is truth.json);
+* ``swap``: the gyro motion of records imported with the true clock offset, with its
+  coordinates (q), rates (v), accelerations (a) or the seat acceleration (s) replaced by the
+  simulation's own (any combination, ``--swaps``): which stage's error the impedance carries;
+* ``shift``: the seat acceleration moved by ±0.1, ±0.2 ms against the motion (spline): the
+  timing sensitivity of each entry;
+* ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
+  error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
+  errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
+
+Usage: PYTHONPATH=src python3 bench/offdiag.py MODE [--seeds 3] [--families all] [-o /tmp/offdiag]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from pilotdyn.cli import main
+from pilotdyn.estimation.impedance import REDUCED_COORDINATES, identify_impedance, impedance_of_law
+from pilotdyn.estimation.route import choose_route, route_motion
+from pilotdyn.io.hdf5 import read_experiment
+from pilotdyn.io.importer import import_with_report
+from pilotdyn.io.measured import export_measured
+from pilotdyn.io.scenario import parse_body_model
+from pilotdyn.model.mechanism import COORDINATES
+from pilotdyn.simulation.sensor_errors import PERFECT, REALISTIC
+
+R = REALISTIC
+FAMILIES = {
+    "none": {},
+    "mounting": {"mounting_rotation_deg": R.mounting_rotation_deg, "mounting_offset": R.mounting_offset},
+    "clock": {"clock_offset": R.clock_offset},
+    "orientation": {"exact_orientation": False, "initial_heading_error_deg": R.initial_heading_error_deg},
+    "gyro-noise": {"gyro_noise_density_dps": R.gyro_noise_density_dps},
+    "gyro-bias": {"gyro_bias_dps": R.gyro_bias_dps, "gyro_bias_instability_dps": R.gyro_bias_instability_dps},
+    "acc": {"acc_noise_density": R.acc_noise_density, "acc_bias": R.acc_bias,
+            "acc_bias_instability": R.acc_bias_instability},
+    "collective": {"collective_bits": R.collective_bits, "collective_noise_deg": R.collective_noise_deg},
+    "quantisation": {"collective_bits": R.collective_bits},
+    "collective-noise": {"collective_noise_deg": R.collective_noise_deg},
+    "seat-acc": {"seat_acc_noise_density": R.seat_acc_noise_density},
+    "packets": {"dropped_packets": R.dropped_packets},
+    "realistic": None,
+}
+LABELS = ("K00", "K01", "K11", "R00", "R01", "R11")
+_IND = [COORDINATES.index(c) for c in REDUCED_COORDINATES]
+Z95 = 1.959963984540054
+
+
+def imperfections(family):
+    """``perfect`` with one family's fields at their ``realistic`` values, or ``realistic``
+    with one family's at their ``perfect`` values (``all-but-FAMILY``)."""
+    if family.startswith("all-but-"):
+        return replace(REALISTIC, **{k: getattr(PERFECT, k) for k in FAMILIES[family[8:]]})
+    spec = FAMILIES[family]
+    return REALISTIC if spec is None else replace(PERFECT, **spec)
+
+
+def _vec(imp):
+    K, Rm = np.asarray(imp.stiffness), np.asarray(imp.damping)
+    return np.array([K[0, 0], K[0, 1], K[1, 1], Rm[0, 0], Rm[0, 1], Rm[1, 1]])
+
+
+class Bench:
+    def __init__(self, folder: Path):
+        self.folder = folder
+        folder.mkdir(parents=True, exist_ok=True)
+        sim = folder / "table6.h5"
+        if not sim.exists():
+            main(["simulate", "--preset", "table6", "-o", str(sim)])
+        self.sim = read_experiment(sim)
+        mech = parse_body_model(self.sim.scenario, "scenario").build_mechanism()
+        self.gravity = np.asarray(self.sim.truth.gravity, dtype=float)
+        K, Rm, _ = impedance_of_law(mech, self.sim.truth.law, self.gravity)
+        self.truth = np.array([K[0, 0], K[0, 1], K[1, 1], Rm[0, 0], Rm[0, 1], Rm[1, 1]])
+
+    def exported(self, family, seed) -> Path:
+        d = self.folder / f"{family}-{seed}"
+        if not (d / "metadata.toml").exists():
+            export_measured(self.sim, d, imperfections(family), seed=seed)
+        return d
+
+    def variant(self, family, seed, clock=False, mounting=False) -> Path:
+        """The exported set with the true clock offset and/or the true mountings in its metadata."""
+        src = self.exported(family, seed)
+        if not (clock or mounting):
+            return src
+        d = self.folder / f"{family}-{seed}-{'clock' if clock else ''}{'mount' if mounting else ''}"
+        if d.exists():
+            shutil.rmtree(d)
+        shutil.copytree(src, d)
+        truth = json.loads((d / "truth.json").read_text())
+        text = (d / "metadata.toml").read_text()
+        if clock:
+            text = text.replace('clock_offset = "estimate"', f'clock_offset = {truth["clock_offset"]!r}')
+        if mounting:
+            text = text.replace('mounting = "kinematic"', 'mounting = "metadata"')
+            for name, s in truth["sensors"].items():
+                block = re.search(rf"\[sensors\.{name}\]\n(.*?)\n\n", text, re.S).group(0)
+                new = re.sub(r"offset = \[.*?\]", "offset = " + json.dumps(s["offset"]), block, count=1)
+                new = re.sub(r"rotation_deg = \[.*?\]", "rotation_deg = " + json.dumps(s["rotation_deg"]), new)
+                text = text.replace(block, new)
+        (d / "metadata.toml").write_text(text)
+        return d
+
+    def motion(self, folder: Path):
+        exp, report = import_with_report(folder / "metadata.toml")
+        mech = parse_body_model(exp.scenario, "scenario").build_mechanism()
+        route = choose_route(exp, "lvi-bias")
+        return mech, exp, route_motion(mech, exp, route, self.gravity, None, progress=False), report
+
+    def error(self, mech, motion):
+        return 100 * (_vec(identify_impedance(mech, motion)) - self.truth) / np.abs(self.truth)
+
+    def truth_on(self, time):
+        """The simulation's motion and seat acceleration on the imported (Xsens) time base: the
+        export puts the static interval first."""
+        shift = REALISTIC.static_duration
+
+        def on(x):
+            return np.column_stack([np.interp(time, self.sim.time + shift, x[:, j], left=x[0, j], right=x[-1, j])
+                                    for j in range(x.shape[1])])
+        t = self.sim.truth
+        return on(t.q), on(t.v), on(t.a), on(self.sim.seat_acceleration)
+
+
+def _row(name, errs):
+    errs = np.asarray(errs)
+    sd = errs.std(axis=0, ddof=1) if len(errs) > 1 else np.zeros(errs.shape[1])
+    return f"| {name} | " + " | ".join(f"{m:+.1f} ± {s:.1f}" for m, s in zip(errs.mean(axis=0), sd)) + " |"
+
+
+def _header(first):
+    return f"| {first} | " + " | ".join(f"{k} %" for k in LABELS) + " |\n|---|" + "---|" * len(LABELS)
+
+
+def families(b: Bench, names, seeds):
+    print(_header("family (mean ± SD over seeds)"))
+    for fam in names:
+        errs = []
+        for s in seeds:
+            mech, _, motion, _ = b.motion(b.exported(fam, s))
+            errs.append(b.error(mech, motion))
+        print(_row(fam, errs), flush=True)
+
+
+def oracle(b: Bench, names, seeds):
+    print(_header("import (mean ± SD over seeds)"))
+    for fam in names:
+        for label, clock, mounting in (("as is", False, False), ("true clock", True, False),
+                                       ("true mounting", False, True), ("true clock and mounting", True, True)):
+            errs = []
+            for s in seeds:
+                mech, _, motion, _ = b.motion(b.variant(fam, s, clock, mounting))
+                errs.append(b.error(mech, motion))
+            print(_row(f"{fam}, {label}", errs), flush=True)
+
+
+def swap(b: Bench, names, seeds, swaps):
+    print(_header("true clock; replaced by the simulation's (mean ± SD)"))
+    for fam in names:
+        rows = {w: [] for w in swaps}
+        for s in seeds:
+            mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True))
+            q, v, a, seat = b.truth_on(exp.time)
+            for w in swaps:
+                m = motion
+                for key, value in (("q", q), ("v", v), ("a", a)):
+                    if key in w:
+                        m = replace(m, **{key: value})
+                if "s" in w:
+                    m = replace(m, seat_acceleration=seat)
+                rows[w].append(b.error(mech, m))
+        for w in swaps:
+            print(_row(f"{fam}: {'nothing' if w == '-' else w}", rows[w]), flush=True)
+
+
+def shift(b: Bench, names, seeds):
+    from scipy.interpolate import make_interp_spline
+
+    print(_header("seat acceleration moved by (mean over seeds)"))
+    for fam in names:
+        rows = {d: [] for d in (-0.2e-3, -0.1e-3, 0.0, 0.1e-3, 0.2e-3)}
+        for s in seeds:
+            mech, _, motion, _ = b.motion(b.exported(fam, s))
+            spline = make_interp_spline(motion.time, motion.seat_acceleration, k=5)
+            for d in rows:
+                rows[d].append(b.error(mech, replace(motion, seat_acceleration=spline(motion.time + d))))
+        for d, e in rows.items():
+            print(_row(f"{fam}: {1e3 * d:+.1f} ms", e), flush=True)
+
+
+def measured(folder: Path):
+    """Each entry over the seeds of bench/measured.py's records (RESULT.json of the plain route)."""
+    res = sorted(folder.glob("seed*/R-plain.json"), key=lambda p: int(p.parent.name[4:]))
+    truth = json.loads((folder / "exact.json").read_text())["impedance"]["imposed"]
+    Kt, Rt = np.array(truth["stiffness"]), np.array(truth["damping"])
+    keys = [("K", "stiffness", Kt), ("R", "damping", Rt)]
+    rows = {f"{s}[{i}{j}]": [] for s, _, _ in keys for i, j in ((0, 0), (0, 1), (1, 1))}
+    scale = {f"{s}[01]": [] for s, _, _ in keys}
+    for path in res:
+        imp = json.loads(path.read_text())["impedance"]
+        for s, key, t in keys:
+            v, se = np.array(imp[key]), np.array(imp[f"{key}_stderr"])
+            c = np.array(imp["bias_corrected"][key]) if "bias_corrected" in imp else None
+            for i, j in ((0, 0), (0, 1), (1, 1)):
+                rows[f"{s}[{i}{j}]"].append((100 * (v[i, j] - t[i, j]) / abs(t[i, j]), 100 * se[i, j] / abs(t[i, j]),
+                                             100 * (c[i, j] - t[i, j]) / abs(t[i, j]) if c is not None else np.nan))
+            d = v[0, 1] - t[0, 1]
+            scale[f"{s}[01]"].append((100 * d / np.linalg.norm(t, 2), 100 * d / np.sqrt(t[0, 0] * t[1, 1])))
+    n = len(res)
+    print(f"{n} records of {folder}\n")
+    print("| entry | mean error % | SD over seeds % | standard error of the mean % | mean ± 1.96 SEM covers 0 "
+          "| per-record 95 % intervals cover | median per-record stderr % | bias-corrected mean % |")
+    print("|---|---|---|---|---|---|---|---|")
+    for k, r in rows.items():
+        r = np.array(r)
+        e, se, c = r[:, 0], r[:, 1], r[:, 2]
+        sem = e.std(ddof=1) / np.sqrt(n)
+        print(f"| {k} | {e.mean():+.1f} | {e.std(ddof=1):.1f} | {sem:.1f} | {'yes' if abs(e.mean()) <= Z95 * sem else 'no'} "
+              f"| {np.mean(np.abs(e) <= Z95 * se) * 100:.0f} % | {np.median(se):.1f} | {np.nanmean(c):+.1f} |")
+    print("\nOff-diagonal error relative to the matrix's scale (mean ± standard error of the mean over seeds):\n")
+    print("| entry | / its 2-norm (largest eigenvalue) | / sqrt(diagonal product) |\n|---|---|---|")
+    for k, r in scale.items():
+        r = np.array(r)
+        sem = r.std(axis=0, ddof=1) / np.sqrt(n)
+        print(f"| {k} | {r[:, 0].mean():+.2f} ± {sem[0]:.2f} % | {r[:, 1].mean():+.2f} ± {sem[1]:.2f} % |")
+
+
+def cli():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("mode", choices=("families", "oracle", "swap", "shift", "measured"))
+    p.add_argument("folder", nargs="?", help="measured: bench/measured.py's output folder")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--families", default=None, help="comma list (default: all for families, realistic otherwise)")
+    p.add_argument("--swaps", default="-,q,v,a,s,qv,qva,qvas")
+    p.add_argument("-o", "--output", default="/tmp/offdiag")
+    a = p.parse_args()
+    if a.mode == "measured":
+        return measured(Path(a.folder))
+    b = Bench(Path(a.output))
+    seeds = range(a.first_seed, a.first_seed + a.seeds)
+    names = (list(FAMILIES) if a.mode == "families" else ["realistic"]) if a.families in (None, "all") \
+        else a.families.split(",")
+    if a.mode == "families":
+        families(b, names, seeds)
+    elif a.mode == "oracle":
+        oracle(b, names, seeds)
+    elif a.mode == "swap":
+        swap(b, names, seeds, a.swaps.split(","))
+    else:
+        shift(b, names, seeds)
+
+
+if __name__ == "__main__":
+    cli()

@@ -238,7 +238,8 @@ def measured(folder: Path):
         r = np.array(r)
         e, se, c = r[:, 0], r[:, 1], r[:, 2]
         sem = e.std(ddof=1) / np.sqrt(n)
-        print(f"| {k} | {e.mean():+.1f} | {e.std(ddof=1):.1f} | {sem:.1f} | {'yes' if abs(e.mean()) <= Z95 * sem else 'no'} "
+        covers = "yes" if abs(e.mean()) <= Z95 * sem else "no"
+        print(f"| {k} | {e.mean():+.1f} | {e.std(ddof=1):.1f} | {sem:.1f} | {covers} "
               f"| {np.mean(np.abs(e) <= Z95 * se) * 100:.0f} % | {np.median(se):.1f} | {np.nanmean(c):+.1f} |")
     print("\nOff-diagonal error relative to the matrix's scale (mean ± standard error of the mean over seeds):\n")
     print("| entry | / its 2-norm (largest eigenvalue) | / sqrt(diagonal product) |\n|---|---|---|")

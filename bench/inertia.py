@@ -91,13 +91,10 @@ def main_bench(argv=None):
     work = Path(tempfile.mkdtemp(prefix="pilotdyn-inertia-"))
     t0 = time.time()
     runs = []
-    bar = progress_bar(a.draws, None, "draws", "draw")
-    for d in range(1, a.draws + 1):
-        runs.append(draw(records, d, a, work))
-        if bar is not None:
+    with progress_bar(a.draws, None, "draws", "draw") as bar:
+        for d in range(1, a.draws + 1):
+            runs.append(draw(records, d, a, work))
             bar.update(1)
-    if bar is not None:
-        bar.close()
     labels = [f"{p['joint']}.{p['name']}_{p['coordinate']}" for p in runs[0]["nominal"]["parameters"]]
     summary = {"draws": a.draws, "records": len(records), "duration": a.duration, "level": a.level,
                "spread": a.spread, "law": a.law, "collective_uncertainty": a.collective_uncertainty,

@@ -78,13 +78,10 @@ def main_bench():
     cases = case_texts()
     for name, (text, law) in cases.items():
         rows = []
-        bar = progress_bar(a.draws, None, desc=name, unit="draw")
-        for d in range(a.draws):
-            rows += score(run(text, law, f"seed = {d + 1}\nspread = {a.spread}", a.duration, work, f"{name}-{d}"))
-            if bar is not None:
+        with progress_bar(a.draws, None, desc=name, unit="draw") as bar:
+            for d in range(a.draws):
+                rows += score(run(text, law, f"seed = {d + 1}\nspread = {a.spread}", a.duration, work, f"{name}-{d}"))
                 bar.update(1)
-        if bar is not None:
-            bar.close()
         cov = np.mean([r["covered"] for r in rows])
         cov_n = np.mean([r["covered_noise"] for r in rows])
         unflagged = sum(r["off2"] and not r["flagged"] for r in rows)

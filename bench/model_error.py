@@ -6,10 +6,11 @@ drawn within +-SPREAD (uniform, ``[model_error] seed/spread``), identifies it wi
 body model by the plain command (``identify --law KIND``, default --body-uncertainty) and counts
 the parameter-draw pairs whose 95 % interval covers the truth, and those off by more than 2 %
 without a flag. Then the single model errors of item 5 (shoulder +-2 cm, grip +-1 cm,
-collective mass +-10 %, gravity 9.81) on table6. Writes docs/figures/model-error-*.png and
-prints the tables of docs/model-error.md.
+collective mass +-10 %, gravity 9.81) on table6. Prints the tables of docs/model-error.md and,
+with --write, writes docs/figures/model-error-sensitivity.png (otherwise the figure goes to the
+run's temporary folder).
 
-    PYTHONPATH=src python3 bench/model_error.py [--draws 20] [--duration 8]
+    PYTHONPATH=src python3 bench/model_error.py [--draws 20] [--duration 8] [--write]
 """
 
 import argparse
@@ -71,6 +72,9 @@ def main_bench():
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--duration", type=float, default=8.0)
     ap.add_argument("--spread", type=float, default=0.10)
+    ap.add_argument("--write", action="store_true",
+                    help="write the sensitivity figure to docs/figures (default: beside the run's files, "
+                         "so a check run leaves the documented figure alone)")
     a = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="pilotdyn-model-error-"))
     t0 = time.time()
@@ -123,7 +127,7 @@ def main_bench():
     ax.set_title("table6 (lvi-bias): % change of each estimate per 1 % of each body quantity")
     fig.colorbar(im, label="sign * log10(1 + |%/%|)")
     fig.tight_layout()
-    out = ROOT / "docs/figures/model-error-sensitivity.png"
+    out = (ROOT / "docs/figures" if a.write else Path(work)) / "model-error-sensitivity.png"
     fig.savefig(out, dpi=110)
     print(f"{out}; sensitivity table (% per %):")
     print("| parameter | " + " | ".join(quantities) + " |")

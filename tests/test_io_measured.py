@@ -168,12 +168,18 @@ def test_alignment_uncertainty_reaches_the_standard_errors(short_set, tmp_path):
         assert np.all(np.array(back.alignment["gyro_bias"][name]) > 0)
     inputs = {i.name: i for i in alignment_inputs(back)}
     assert len(inputs) == 13
+    # the mounting inputs: the covariance's principal axes (sensor axes), which give it back
+    mounting = [i for i in inputs.values() if i.group == "mounting" and i.target[0] == "forearm"]
+    assert len(mounting) == 3 and mounting[0].sigma == pytest.approx(report.alignment["forearm"]["uncertainty_deg"])
+    C = sum(i.sigma ** 2 * np.outer(i.target[1], i.target[1]) for i in mounting)
+    assert np.allclose(C, report.alignment["forearm"]["covariance_deg2"], rtol=1e-9, atol=1e-12)
     # a perturbation moves what it names, by what it says
-    i = inputs["mounting forearm y"]
+    i = mounting[1]
     m0 = {m.name: m for m in back.mounts}["forearm"]
     m1 = {m.name: m for m in perturb_alignment(back, i, 1.0).mounts}["forearm"]
     assert np.degrees(Rotation.from_matrix(m0.rotation_matrix.T @ m1.rotation_matrix).as_rotvec()) == \
-        pytest.approx([0.0, 1.0, 0.0], abs=1e-9)
+        pytest.approx(np.array(i.target[1]), abs=1e-9)
+    assert i.name.startswith("mounting forearm about (")
     shifted = perturb_alignment(back, inputs["clock offset"], 0.01)
     assert np.allclose(shifted.collective_angle[:-5], back.collective_angle[1:-4])   # one 100 Hz sample
     # the plain command propagates them: stderr = hypot(fit, alignment), intervals widen

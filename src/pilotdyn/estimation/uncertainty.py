@@ -178,8 +178,10 @@ def alignment_inputs(experiment) -> list:
     Parameters
     ----------
     experiment : Experiment
-        Its ``alignment`` record: ``mounting_deg`` (deg, applied to each of the mounting
-        rotation's three axes: the importer's figure is the largest axis' standard error),
+        Its ``alignment`` record: ``mounting_covariance_deg2`` (deg^2, (3, 3) per sensor,
+        sensor axes: three inputs along its principal axes, sigma the square roots of its
+        eigenvalues), else ``mounting_deg`` (deg, applied to each of the mounting rotation's
+        three axes: the importer's figure is the largest principal standard deviation),
         ``clock_offset_s`` (s), ``gyro_bias`` (rad/s per sensor axis).
 
     Returns
@@ -189,7 +191,16 @@ def alignment_inputs(experiment) -> list:
     """
     rec = experiment.alignment or {}
     out = []
+    covariances = rec.get("mounting_covariance_deg2") or {}
     for sensor, sd in (rec.get("mounting_deg") or {}).items():
+        if sensor in covariances:
+            # the covariance's principal axes (largest first): sum_j d_j d_j^T = S C S^T exactly
+            lam, vec = np.linalg.eigh(np.asarray(covariances[sensor], dtype=float))
+            for j in (2, 1, 0):
+                v = vec[:, j] * np.sign(vec[np.argmax(np.abs(vec[:, j])), j])
+                out.append(Input(f"mounting {sensor} about ({v[0]:+.3f}, {v[1]:+.3f}, {v[2]:+.3f})", "mounting",
+                                 float(np.sqrt(max(lam[j], 0.0))), "deg", (sensor, tuple(float(x) for x in v))))
+            continue
         for k, axis in enumerate("xyz"):
             out.append(Input(f"mounting {sensor} {axis}", "mounting", float(sd), "deg", (sensor, k)))
     if rec.get("clock_offset_s"):
@@ -209,8 +220,8 @@ def perturb_alignment(experiment, inp: Input, delta: float):
     inp : Input
         From :func:`alignment_inputs`.
     delta : float
-        In the input's unit: deg (a rotation of the mounting about its sensor axis
-        ``target[1]``, applied on the sensor side), s (the cockpit channels, seat acceleration
+        In the input's unit: deg (a rotation of the mounting about ``target[1]``, a sensor
+        axis index or a unit vector in sensor axes, applied on the sensor side), s (the cockpit channels, seat acceleration
         and collective angle, read ``delta`` later: linear interpolation, ends held) or rad/s
         (added to the gyroscope's axis).
 
@@ -219,9 +230,8 @@ def perturb_alignment(experiment, inp: Input, delta: float):
     Experiment
     """
     if inp.group == "mounting":
-        sensor, k = inp.target
-        rv = np.zeros(3)
-        rv[k] = np.radians(delta)
+        sensor, axis = inp.target
+        rv = np.radians(delta) * (np.eye(3)[axis] if isinstance(axis, int) else np.asarray(axis, dtype=float))
         mounts = tuple(replace(m, rotation=(Rotation.from_rotvec(m.rotation) * Rotation.from_rotvec(rv)).as_rotvec())
                        if m.name == sensor else m for m in experiment.mounts)
         return replace(experiment, mounts=mounts)

@@ -209,7 +209,7 @@ def test_kernels_compile_without_a_writable_cache(monkeypatch):
     def twice(x):
         return 2.0 * x
 
-    assert compiled._jit(twice)(1.5) == 3.0 and calls[:2] == [True, False]
+    assert compiled.jit(twice)(1.5) == 3.0 and calls[:2] == [True, False]
     code = ("import numpy as np; from pilotdyn.model import compiled as c; "
             "from pilotdyn.io.scenario import load_preset; "
             "m = load_preset('table6').model.build_mechanism(); "

@@ -221,7 +221,7 @@ def _rotation_matrices(quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights | None = None,
-                gravity: np.ndarray | None = None, progress=None) -> Motion:
+                gravity: np.ndarray | None = None, progress=None, engine: str = "auto") -> Motion:
     """Over-constrained kinematic inversion of an experiment's channels (Eq. 9).
 
     Parameters
@@ -245,6 +245,15 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
     progress : bool, optional
         Show a progress bar on standard error, in seconds of record (default: when standard
         error is a terminal).
+    engine : {'auto', 'compiled', 'numpy'}
+        What runs the Gauss-Newton of the coordinates: ``compiled``, the numba kernel of
+        :mod:`pilotdyn.estimation.reconstruction_kernel` (sample by sample; the coordinates
+        agree with the NumPy path to round-off, ``docs/performance.md`` for the time);
+        ``numpy``, every sample at once in vectorised passes. ``auto`` takes ``compiled`` when
+        the mechanism is supported (:func:`pilotdyn.model.compiled.unsupported_reason`),
+        ``numpy`` otherwise. Samples the kernel cannot solve (a singular null-space split, no
+        convergence) go to the NumPy path, which eliminates the full KKT system or names the
+        sample.
 
     Returns
     -------
@@ -258,8 +267,11 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
     Raises
     ------
     ReconstructionError
-        If the inversion is singular or does not converge at a sample (named with its time).
+        If the inversion is singular or does not converge at a sample (named with its time),
+        or ``engine`` is ``compiled`` for a mechanism the kernel does not run.
     """
+    if engine not in ("auto", "compiled", "numpy"):
+        raise ReconstructionError(f"engine must be 'auto', 'compiled' or 'numpy', got {engine!r}")
     w = weights or ReconstructionWeights()
     g = gravity_vector(True) if gravity is None else check_gravity(gravity)
     frame_ids = add_imu_frames(mechanism, experiment.mounts)
@@ -284,7 +296,11 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
     piv = qr(mechanism.closure_jacobian(mechanism.q0()), pivoting=True)[2]
     split = (np.sort(piv[:6]), np.sort(piv[6:]))
     with progress_bar(float(time[-1]) - t0, progress, desc="reconstruct") as bar:
-        Q = _solve_coordinates(mechanism, w, residuals, coll, time, split, bar)
+        Q = None
+        if _engine(mechanism, engine) == "compiled":
+            Q = _solve_coordinates_compiled(mechanism, w, frames, coll, rel_pos, rot_meas, split)
+        if Q is None:
+            Q = _solve_coordinates(mechanism, w, residuals, coll, time, split, bar)
         everything = np.arange(time.size)
         pl, res_q, J, _, C = residuals(Q, everything)
         V, res_v = _solve_rates(kin, frames, pl, J, C, gyro, Wv_all, time, split)
@@ -298,6 +314,42 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
            "acceleration": float(np.sqrt(np.mean(res_a**2)))}
     return Motion(time=experiment.time, q=Q, v=V, a=A, seat_acceleration=experiment.seat_acceleration,
                   source="kinematic", fit_rms=fit)
+
+
+def _engine(mechanism: Mechanism, engine: str) -> str:
+    """``compiled`` or ``numpy``: what runs the coordinates' Gauss-Newton (``reconstruct``'s
+    ``engine`` argument)."""
+    if engine == "numpy":
+        return engine
+    from ..model.compiled import unsupported_reason
+
+    reason = unsupported_reason(mechanism)
+    if reason is None:
+        return "compiled"
+    if engine == "compiled":
+        raise ReconstructionError(f"engine 'compiled' cannot reconstruct this arm model: {reason}")
+    return "numpy"
+
+
+def _coordinate_weights(w: ReconstructionWeights) -> np.ndarray:
+    """``K_c`` of the coordinates' driving constraints, shape (13,): collective, then per sensor
+    position (world axes) and orientation."""
+    w_pos, w_ori = w.per_axis("position"), w.per_axis("orientation")
+    return np.concatenate([[w.collective], w_pos[0], w_ori[0], w_pos[1], w_ori[1]])
+
+
+def _solve_coordinates_compiled(mechanism, w, frames, coll, rel_pos, rot_meas, split):
+    """Coordinates (n, 8), rad, by the compiled Gauss-Newton of Eq. 9 (the same start, steps and
+    stopping rule as :func:`_solve_coordinates`), or None when a sample needs the NumPy path."""
+    from ..model.compiled import compiled_model
+    from .reconstruction_kernel import STATUS_OK, solve_coordinates
+
+    start = np.tile(mechanism.q0(), (coll.size, 1))
+    start[:, 7] = coll
+    status, _, Q, _ = solve_coordinates(compiled_model(mechanism), frames, start, coll, rel_pos,
+                                        np.stack(rot_meas), _coordinate_weights(w), w.joint_spring, 7,
+                                        split, tol=1e-10, max_iter=30)
+    return Q if status == STATUS_OK else None
 
 
 def _rate_and_acceleration_weights(w: ReconstructionWeights, rot_meas: list) -> tuple:
@@ -367,8 +419,7 @@ def _solve_coordinates(mechanism, w, residuals, coll, time, split, bar):
     iterating after a step below 1e-10 rad (the next one would be below 1e-13)."""
     n = time.size
     nq = mechanism.model.nq
-    w_pos, w_ori = w.per_axis("position"), w.per_axis("orientation")
-    Wq = np.concatenate([[w.collective], w_pos[0], w_ori[0], w_pos[1], w_ori[1]])
+    Wq = _coordinate_weights(w)
     Kd = w.joint_spring * np.eye(nq)
     t0 = float(time[0])
     Q = np.tile(mechanism.q0(), (n, 1))

@@ -59,7 +59,8 @@ from .laws import JointLaw
 from .mechanism import Mechanism
 
 __all__ = ["CompiledModel", "compiled_model", "unsupported_reason", "constrained_acceleration",
-           "closure", "restore_step", "integrate", "STATUS_OK", "STATUS_DIVERGED",
+           "closure", "restore_step", "integrate", "workspace", "joint_placements", "frame_placement",
+           "log6", "weld_closure", "jit", "STATUS_OK", "STATUS_DIVERGED",
            "STATUS_NOT_RESTORED", "STATUS_SINGULAR"]
 
 #: Status codes of :func:`integrate` (and of the compiled kernels).
@@ -68,8 +69,18 @@ STATUS_OK, STATUS_DIVERGED, STATUS_NOT_RESTORED, STATUS_SINGULAR = 0, 1, 2, 3
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 
 
-def _jit(function):
-    """``numba.njit(cache=True)``, or without the disk cache when no cache directory is writable."""
+def jit(function):
+    """``numba.njit(cache=True)``, or without the disk cache when no cache directory is writable.
+
+    Parameters
+    ----------
+    function : callable
+        A function numba can compile in ``nopython`` mode.
+
+    Returns
+    -------
+    numba dispatcher
+    """
     import numba
 
     try:
@@ -216,9 +227,24 @@ def compiled_model(mechanism: Mechanism) -> CompiledModel:
 # is allocated per evaluation: every kernel works in a workspace made once by _workspace.
 
 
-@_jit
-def _workspace(nj, nv):
-    """Scratch arrays of the kernels, in the order they unpack them (see the names there)."""
+@jit
+def workspace(nj, nv):
+    """Scratch arrays of the compiled kernels (a numba kernel, callable from other compiled code).
+
+    Parameters
+    ----------
+    nj, nv : int
+        Joints (universe included) and coordinates of the :class:`CompiledModel`.
+
+    Returns
+    -------
+    tuple of ndarray
+        In the order the kernels unpack them: ``R`` (nj, 3, 3) and ``p`` (nj, 3), the joint
+        placements of :func:`joint_placements`; ``S`` (nj, 6), the motion subspaces; then the
+        dynamics' scratch (``mc``, ``Io``, ``vel``, ``acc``, ``f``, composite inertias, ``M``, ``b``,
+        ``u``), ``J``, ``Jw``, ``W`` (6, nv), ``D`` (6, 6), ``six`` (12, 6), ``m33`` (6, 3, 3),
+        ``v3`` (6, 3).
+    """
     return (np.zeros((nj, 3, 3)), np.zeros((nj, 3)), np.zeros((nj, 6)),        # R, p, S
             np.zeros((nj, 3)), np.zeros((nj, 3, 3)),                          # mc, Io
             np.zeros((nj, 6)), np.zeros((nj, 6)), np.zeros((nj, 6)),          # vel, acc, f
@@ -228,10 +254,21 @@ def _workspace(nj, nv):
             np.zeros((6, 6)), np.zeros((12, 6)), np.zeros((6, 3, 3)), np.zeros((6, 3)))  # D, six, m33, v3
 
 
-@_jit
-def _placements(q, parents, axes, idx_v, placement_R, placement_p, R, p, Rp):
-    """World placements ``R[j]``, ``p[j]`` of every joint frame at ``q`` (Pinocchio's ``oMi``);
-    ``Rp`` (3, 3) is scratch."""
+@jit
+def joint_placements(q, parents, axes, idx_v, placement_R, placement_p, R, p, Rp):
+    """World placements of every joint frame at ``q`` (Pinocchio's ``oMi``), a numba kernel.
+
+    Parameters
+    ----------
+    q : ndarray of shape (nv,)
+        rad.
+    parents, axes, idx_v, placement_R, placement_p : ndarray
+        The :class:`CompiledModel`'s arrays of those names.
+    R, p : ndarray of shape (nj, 3, 3), (nj, 3)
+        Written: rotation (joint to world) and origin (m, world) of each joint frame.
+    Rp : ndarray of shape (3, 3)
+        Scratch.
+    """
     R[0, :, :] = 0.0
     R[0, 0, 0] = R[0, 1, 1] = R[0, 2, 2] = 1.0
     p[0, :] = 0.0
@@ -256,7 +293,7 @@ def _placements(q, parents, axes, idx_v, placement_R, placement_p, R, p, Rp):
             R[j, a, i2] = c * Rp[a, i2] - s * Rp[a, i1]
 
 
-@_jit
+@jit
 def _motion_subspaces(R, p, axes, S):
     """World motion subspace ``S[j] = [p_j × z_j, z_j]`` of every joint (column of ``J``)."""
     for j in range(1, axes.shape[0]):
@@ -270,9 +307,21 @@ def _motion_subspaces(R, p, axes, S):
         S[j, 5] = z2
 
 
-@_jit
-def _frame(R, p, joint, local_R, local_p, out_R, out_p):
-    """World placement of a frame at ``(local_R, local_p)`` in joint ``joint``'s frame."""
+@jit
+def frame_placement(R, p, joint, local_R, local_p, out_R, out_p):
+    """World placement of a frame fixed to a joint, a numba kernel.
+
+    Parameters
+    ----------
+    R, p : ndarray of shape (nj, 3, 3), (nj, 3)
+        Joint placements (:func:`joint_placements`).
+    joint : int
+        The joint the frame moves with.
+    local_R, local_p : ndarray of shape (3, 3), (3,)
+        The frame's placement in that joint's frame (rotation, translation in m).
+    out_R, out_p : ndarray of shape (3, 3), (3,)
+        Written: the frame's rotation (frame to world) and origin (m, world).
+    """
     for a in range(3):
         out_p[a] = p[joint, a] + R[joint, a, 0] * local_p[0] + R[joint, a, 1] * local_p[1] \
             + R[joint, a, 2] * local_p[2]
@@ -281,10 +330,22 @@ def _frame(R, p, joint, local_R, local_p, out_R, out_p):
                 + R[joint, a, 2] * local_R[2, b]
 
 
-@_jit
-def _log6(R, t, out):
-    """``log6`` of the rigid transform ``(R, t)``: ``out = [linear (m), angular (rad)]`` (Pinocchio's
-    ``log6``: ``ω = log3(R)``, ``v = α t - ω × t / 2 + β (ω·t) ω``)."""
+@jit
+def log6(R, t, out):
+    """``log6`` of a rigid transform (Pinocchio's ``log6``), a numba kernel.
+
+    ``ω = log3(R)``, ``v = α t - ω × t / 2 + β (ω·t) ω``; with ``t = 0`` the angular half is
+    ``log3(R)`` alone.
+
+    Parameters
+    ----------
+    R : ndarray of shape (3, 3)
+        Rotation (angle below π).
+    t : ndarray of shape (3,)
+        m, translation.
+    out : ndarray of shape (6,)
+        Written: ``[v (m), ω (rad)]``.
+    """
     s0 = 0.5 * (R[2, 1] - R[1, 2])                    # sin(θ) u
     s1 = 0.5 * (R[0, 2] - R[2, 0])
     s2 = 0.5 * (R[1, 0] - R[0, 1])
@@ -313,20 +374,20 @@ def _log6(R, t, out):
     out[5] = w2
 
 
-@_jit
+@jit
 def _weld(R, p, S, parents, idx_v, weld_joints, weld_R, weld_p, r, J, Jw, m33, v3):
     """The weld at the placements ``R``, ``p``: residual ``r = -log6(c1Mc2)`` (6,) and Jacobian ``J``
     (6, nv) ``= Ad(c1Mo) (J_1 - J_2)`` (``LOCAL``); ``c1``'s world placement is left in
     ``m33[0]``, ``v3[0]`` (``Jw``, the rest of ``m33``, ``v3``: scratch)."""
     Rc1, pc1, Rc2, pc2, R12, p12 = m33[0], v3[0], m33[1], v3[1], m33[2], v3[2]
-    _frame(R, p, weld_joints[0], weld_R[0], weld_p[0], Rc1, pc1)
-    _frame(R, p, weld_joints[1], weld_R[1], weld_p[1], Rc2, pc2)
+    frame_placement(R, p, weld_joints[0], weld_R[0], weld_p[0], Rc1, pc1)
+    frame_placement(R, p, weld_joints[1], weld_R[1], weld_p[1], Rc2, pc2)
     # c1Mc2 = c1Mo oMc2
     for a in range(3):
         p12[a] = Rc1[0, a] * (pc2[0] - pc1[0]) + Rc1[1, a] * (pc2[1] - pc1[1]) + Rc1[2, a] * (pc2[2] - pc1[2])
         for b in range(3):
             R12[a, b] = Rc1[0, a] * Rc2[0, b] + Rc1[1, a] * Rc2[1, b] + Rc1[2, a] * Rc2[2, b]
-    _log6(R12, p12, r)
+    log6(R12, p12, r)
     for i in range(6):
         r[i] = -r[i]
     # J: the world columns of joint 1's support minus joint 2's, then expressed in c1
@@ -349,7 +410,7 @@ def _weld(R, p, S, parents, idx_v, weld_joints, weld_R, weld_p, r, J, Jw, m33, v
             J[3 + a, col] = Rc1[0, a] * Jw[3, col] + Rc1[1, a] * Jw[4, col] + Rc1[2, a] * Jw[5, col]
 
 
-@_jit
+@jit
 def _to_c1(Rc1, pc1, m, out):
     """``out = Ad(c1Mo) m``: a world motion ``m = [v, ω]`` (at the origin) expressed in ``c1``."""
     x0 = m[0] + m[4] * pc1[2] - m[5] * pc1[1]
@@ -360,7 +421,7 @@ def _to_c1(Rc1, pc1, m, out):
         out[3 + a] = Rc1[0, a] * m[3] + Rc1[1, a] * m[4] + Rc1[2, a] * m[5]
 
 
-@_jit
+@jit
 def _cholesky(A, n):
     """In-place lower Cholesky factor of the leading ``n × n`` block of ``A``; False if not
     positive definite."""
@@ -380,7 +441,7 @@ def _cholesky(A, n):
     return True
 
 
-@_jit
+@jit
 def _forward_substitution(L, b, n):
     """``b = L⁻¹ b`` in place (``L`` lower triangular, leading ``n × n`` block)."""
     for i in range(n):
@@ -390,7 +451,7 @@ def _forward_substitution(L, b, n):
         b[i] = s / L[i, i]
 
 
-@_jit
+@jit
 def _back_substitution(L, b, n):
     """``b = L⁻ᵀ b`` in place."""
     for i in range(n - 1, -1, -1):
@@ -400,7 +461,7 @@ def _back_substitution(L, b, n):
         b[i] = s / L[i, i]
 
 
-@_jit
+@jit
 def _min_norm(J, b, out, G, y):
     """Minimum-norm solution ``out = Jᵀ (J Jᵀ)⁻¹ b`` of ``J x = b`` (full row rank); False if
     singular. ``G`` (6, 6) and ``y`` (6,) are scratch."""
@@ -424,7 +485,7 @@ def _min_norm(J, b, out, G, y):
     return True
 
 
-@_jit
+@jit
 def _inertia_action(mass, mc, Io, m, out):
     """``out = I m`` for a world spatial inertia (mass, first moment ``mc``, rotational inertia
     ``Io`` about the origin) and a motion ``m = [v, ω]``: ``[mass v + ω × mc, mc × v + Io ω]``."""
@@ -438,7 +499,7 @@ def _inertia_action(mass, mc, Io, m, out):
     out[5] += mc[0] * m[1] - mc[1] * m[0]
 
 
-@_jit
+@jit
 def _motion_cross(a, b, out):
     """``out = a × b`` of two motions ``[v, ω]`` (spatial cross product)."""
     out[0] = a[4] * b[2] - a[5] * b[1] + a[1] * b[5] - a[2] * b[4]
@@ -449,7 +510,7 @@ def _motion_cross(a, b, out):
     out[5] = a[3] * b[4] - a[4] * b[3]
 
 
-@_jit
+@jit
 def _constrained_acceleration(q, v, tau, gravity, parents, axes, idx_v, placement_R, placement_p,
                               mass, lever, inertia, armature, weld_joints, weld_R, weld_p, baumgarte,
                               ws, out):
@@ -458,7 +519,7 @@ def _constrained_acceleration(q, v, tau, gravity, parents, axes, idx_v, placemen
     (R, p, S, mc, Io, vel, acc, f, cmass, cmc, cIo, M, b, u, J, Jw, W, D, six, m33, v3) = ws
     nj = parents.shape[0]
     nv = armature.shape[0]
-    _placements(q, parents, axes, idx_v, placement_R, placement_p, R, p, m33[0])
+    joint_placements(q, parents, axes, idx_v, placement_R, placement_p, R, p, m33[0])
     _motion_subspaces(R, p, axes, S)
     # world spatial inertias: mass, first moment m c, rotational inertia about the origin
     c, Ic, tmp = v3[0], m33[0], m33[1]
@@ -601,16 +662,31 @@ def _constrained_acceleration(q, v, tau, gravity, parents, axes, idx_v, placemen
     return True
 
 
-@_jit
-def _closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p, ws, r, J):
-    """Closure residual ``r`` (6,) and Jacobian ``J`` (6, nv) at ``q`` (one kinematic pass)."""
+@jit
+def weld_closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p, ws, r, J):
+    """Closure residual and Jacobian of the weld at ``q`` (one kinematic pass), a numba kernel.
+
+    Parameters
+    ----------
+    q : ndarray of shape (nv,)
+        rad.
+    parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p : ndarray
+        The :class:`CompiledModel`'s arrays of those names.
+    ws : tuple
+        :func:`workspace`; its joint placements ``ws[0]``, ``ws[1]`` and motion subspaces
+        ``ws[2]`` are left at ``q``.
+    r : ndarray of shape (6,)
+        Written: ``-log6(c1Mc2)``, translation (m) then rotation (rad).
+    J : ndarray of shape (6, nv)
+        Written: its Jacobian in the frame of ``c1`` (``LOCAL``).
+    """
     R, p, S, Jw, m33, v3 = ws[0], ws[1], ws[2], ws[15], ws[19], ws[20]
-    _placements(q, parents, axes, idx_v, placement_R, placement_p, R, p, m33[0])
+    joint_placements(q, parents, axes, idx_v, placement_R, placement_p, R, p, m33[0])
     _motion_subspaces(R, p, axes, S)
     _weld(R, p, S, parents, idx_v, weld_joints, weld_R, weld_p, r, J, Jw, m33, v3)
 
 
-@_jit
+@jit
 def _restore_step(q, v, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p,
                   tol, fallback, max_iter, ws, r_before, r_after):
     """:meth:`Mechanism.restore_step` in place on ``q``, ``v``; returns a status code. The residual
@@ -618,7 +694,7 @@ def _restore_step(q, v, parents, axes, idx_v, placement_R, placement_p, weld_joi
     nv = q.shape[0]
     J, dq, D, six = ws[14], ws[13], ws[17], ws[18]
     r, y, Jv = r_after, six[11], six[10]
-    _closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p, ws, r, J)
+    weld_closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p, ws, r, J)
     rr = 0.0
     for i in range(6):
         r_before[i] = r[i]
@@ -629,14 +705,14 @@ def _restore_step(q, v, parents, axes, idx_v, placement_R, placement_p, weld_joi
             return STATUS_SINGULAR
         for c in range(nv):
             q[c] -= dq[c]
-        _closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p, ws, r, J)
+        weld_closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p, ws, r, J)
     else:
         # Mechanism.restore: Gauss-Newton until max |r_i| <= tol
         tol2 = tol * tol
         converged = False
         for it in range(max_iter + 1):
             if it > 0:
-                _closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R,
+                weld_closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R,
                          weld_p, ws, r, J)
             rr = 0.0
             big = 0.0
@@ -667,14 +743,14 @@ def _restore_step(q, v, parents, axes, idx_v, placement_R, placement_p, weld_joi
     return STATUS_OK
 
 
-@_jit
+@jit
 def _law_torque(q, v, neg_k, neg_r, neg_m0, tau):
     """``tau[:n] = (-m0) + (-k) q + (-r) q̇`` on the law's ``n`` coordinates (``tau = -m``)."""
     for i in range(neg_k.shape[0]):
         tau[i] = (neg_m0[i] + neg_k[i] * q[i]) + neg_r[i] * v[i]
 
 
-@_jit
+@jit
 def _integrate(x, QVA, worst, gravity_rows, k_start, k_stop, n_samples, substeps, h, tol, fallback,
                neg_k, neg_r, neg_m0, parents, axes, idx_v, placement_R, placement_p, mass, lever,
                inertia, armature, weld_joints, weld_R, weld_p, baumgarte):
@@ -682,7 +758,7 @@ def _integrate(x, QVA, worst, gravity_rows, k_start, k_stop, n_samples, substeps
     ``worst`` (2,) keeps the largest closure violation of the stored samples (m, rad)."""
     nv = armature.shape[0]
     n2 = 2 * nv
-    ws = _workspace(parents.shape[0], nv)
+    ws = workspace(parents.shape[0], nv)
     xs = np.empty((4, n2))                             # RK4 stage states [q, v]
     ds = np.empty((4, n2))                             # their derivatives [v, q̈]
     tau = np.zeros(nv)
@@ -784,7 +860,7 @@ def constrained_acceleration(cm: CompiledModel, q: np.ndarray, v: np.ndarray, ta
     """
     n = cm.nv
     out = np.empty(n)
-    ws = _workspace(cm.parents.shape[0], n)
+    ws = workspace(cm.parents.shape[0], n)
     if not _constrained_acceleration(_vector(q, n, "q"), _vector(v, n, "v"), _vector(tau, n, "tau"),
                                      _vector(gravity, 3, "gravity"), *cm.arrays(), ws, out):
         raise ConfigurationError("the closed chain's KKT system is singular (the arm is at a singular pose)")
@@ -811,7 +887,7 @@ def closure(cm: CompiledModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     r = np.empty(6)
     J = np.empty((6, cm.nv))
     a = cm.arrays()
-    _closure(_vector(q, cm.nv, "q"), *a[:5], *a[9:12], _workspace(cm.parents.shape[0], cm.nv), r, J)
+    weld_closure(_vector(q, cm.nv, "q"), *a[:5], *a[9:12], workspace(cm.parents.shape[0], cm.nv), r, J)
     return r, J
 
 
@@ -846,7 +922,7 @@ def restore_step(cm: CompiledModel, q: np.ndarray, v: np.ndarray, tol: float = 1
     r, r_after = np.empty(6), np.empty(6)
     a = cm.arrays()
     status = _restore_step(q, v, *a[:5], *a[9:12], float(tol), float(fallback), int(max_iter),
-                           _workspace(cm.parents.shape[0], cm.nv), r, r_after)
+                           workspace(cm.parents.shape[0], cm.nv), r, r_after)
     _raise_status(status, None)
     return r
 

@@ -133,6 +133,7 @@ def _solve_coordinates(Q, coll, rel_pos, rot_meas, Wq, spring, coll_index, dep, 
     R, p = ws[0], ws[1]
     r = np.empty(m)
     J = np.zeros((m, nv))
+    WJ = np.empty((m, nv))
     phi = np.empty(6)
     C = np.empty((6, nv))
     c = np.empty(6)
@@ -147,16 +148,16 @@ def _solve_coordinates(Q, coll, rel_pos, rot_meas, Wq, spring, coll_index, dep, 
     Rrel = np.empty((3, 3))
     zero3 = np.zeros(3)
     lg = np.empty(6)
+    J[0, coll_index] = 1.0
     for k in range(n):
         q = Q[k]
         converged = False
         for it in range(max_iter):
             weld_closure(q, parents, axes, idx_v, placement_R, placement_p, weld_joints, weld_R, weld_p,
                          ws, phi, C)
-            # driving residuals and their Jacobian (collective, then per IMU position, orientation)
-            J[:, :] = 0.0
+            # driving residuals and their Jacobian (collective, then per IMU position, orientation;
+            # the same entries are written at every iteration, the others stay zero)
             r[0] = q[coll_index] - coll[k]
-            J[0, coll_index] = 1.0
             for s in range(n_imu):
                 row = 1 + 6 * s
                 frame_placement(R, p, imu_joints[s], imu_R[s], imu_p[s], Rf, pf)
@@ -183,16 +184,20 @@ def _solve_coordinates(Q, coll, rel_pos, rot_meas, Wq, spring, coll_index, dep, 
                 r[row + 4] = lg[4]
                 r[row + 5] = lg[5]
             # normal equations H = J^T W J + K, g = -J^T W r; closure C dq = -phi (Eq. 9)
+            for i in range(m):
+                for a in range(nv):
+                    WJ[i, a] = Wq[i] * J[i, a]
             for a in range(nv):
-                for b in range(nv):
+                for b in range(a + 1):
                     s_ = 0.0
                     for i in range(m):
-                        s_ += J[i, a] * (Wq[i] * J[i, b])
+                        s_ += J[i, a] * WJ[i, b]
                     H[a, b] = s_
+                    H[b, a] = s_
                 H[a, a] += spring
                 s_ = 0.0
                 for i in range(m):
-                    s_ += (Wq[i] * J[i, a]) * r[i]
+                    s_ += WJ[i, a] * r[i]
                 g[a] = -s_
             for i in range(6):
                 c[i] = -phi[i]

@@ -10,7 +10,8 @@ Two forms of the dummy-spring kineto-static problem:
   constraints, dummy springs ``K_c`` between the measured and the model's points, the
   grasp's closure kept exactly (:func:`reconstruct`). Per sample it minimises
   ``1/2 r^T K_c r + 1/2 dtheta^T K dtheta`` subject to the closure, by Gauss-Newton on the
-  KKT system, warm-started from the previous sample.
+  KKT system, every sample started from the initial configuration ``q0`` with the measured
+  collective rotation (all samples at once, vectorised or compiled).
 
 Channels used (:func:`reconstruct`):
 

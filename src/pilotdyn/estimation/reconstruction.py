@@ -271,8 +271,7 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
         If the inversion is singular or does not converge at a sample (named with its time),
         or ``engine`` is ``compiled`` for a mechanism the kernel does not run.
     """
-    if engine not in ("auto", "compiled", "numpy"):
-        raise ReconstructionError(f"engine must be 'auto', 'compiled' or 'numpy', got {engine!r}")
+    engine = _engine(mechanism, engine)
     w = weights or ReconstructionWeights()
     g = gravity_vector(True) if gravity is None else check_gravity(gravity)
     frame_ids = add_imu_frames(mechanism, experiment.mounts)
@@ -298,7 +297,7 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
     split = (np.sort(piv[:6]), np.sort(piv[6:]))
     with progress_bar(float(time[-1]) - t0, progress, desc="reconstruct") as bar:
         Q = None
-        if _engine(mechanism, engine) == "compiled":
+        if engine == "compiled":
             Q = _solve_coordinates_compiled(mechanism, w, frames, coll, rel_pos, rot_meas, split)
         if Q is None:
             Q = _solve_coordinates(mechanism, w, residuals, coll, time, split, bar)
@@ -320,16 +319,11 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
 def _engine(mechanism: Mechanism, engine: str) -> str:
     """``compiled`` or ``numpy``: what runs the coordinates' Gauss-Newton (``reconstruct``'s
     ``engine`` argument)."""
-    if engine == "numpy":
+    if engine == "numpy":  # needs neither numba nor the kernels' module
         return engine
-    from ..model.compiled import unsupported_reason
+    from ..model.compiled import choose_engine
 
-    reason = unsupported_reason(mechanism)
-    if reason is None:
-        return "compiled"
-    if engine == "compiled":
-        raise ReconstructionError(f"engine 'compiled' cannot reconstruct this arm model: {reason}")
-    return "numpy"
+    return choose_engine(mechanism, engine, "numpy", ReconstructionError, "reconstruct this arm model")
 
 
 def _coordinate_weights(w: ReconstructionWeights) -> np.ndarray:

@@ -58,7 +58,7 @@ from ..errors import ConfigurationError, SimulationError
 from .laws import JointLaw
 from .mechanism import Mechanism
 
-__all__ = ["CompiledModel", "compiled_model", "unsupported_reason", "constrained_acceleration",
+__all__ = ["CompiledModel", "compiled_model", "unsupported_reason", "choose_engine", "constrained_acceleration",
            "closure", "restore_step", "integrate", "workspace", "joint_placements", "frame_placement",
            "log6", "weld_closure", "jit", "STATUS_OK", "STATUS_DIVERGED",
            "STATUS_NOT_RESTORED", "STATUS_SINGULAR"]
@@ -171,6 +171,46 @@ def unsupported_reason(mechanism: Mechanism) -> str | None:
     if c.reference_frame != pin.ReferenceFrame.LOCAL:
         return "the weld is not expressed in the LOCAL frame"
     return None
+
+
+def choose_engine(mechanism: Mechanism, engine: str, fallback: str, error: type, task: str,
+                  reason: str | None = None) -> str:
+    """The engine that runs a stage: ``'compiled'`` when the kernels can, else ``fallback``.
+
+    The one rule of ``simulate``'s and ``reconstruct``'s ``engine`` argument: ``'auto'`` takes
+    the kernels whenever :func:`unsupported_reason` (and the caller's own ``reason``) allows,
+    ``'compiled'`` insists on them, ``fallback`` (the stage's NumPy or Pinocchio path) avoids them.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    engine : {'auto', 'compiled', fallback}
+        What the caller asked for.
+    fallback : str
+        The stage's other engine's name (``'pinocchio'``, ``'numpy'``).
+    error : type
+        The stage's exception class, raised for an unknown ``engine`` or an impossible
+        ``'compiled'``.
+    task : str
+        What the stage does, for the message ("run this simulation").
+    reason : str, optional
+        Why the kernels cannot run this call beyond the mechanism (e.g. a nonlinear law).
+
+    Returns
+    -------
+    str
+        ``'compiled'`` or ``fallback``.
+    """
+    if engine not in ("auto", "compiled", fallback):
+        raise error(f"engine must be 'auto', 'compiled' or '{fallback}', got {engine!r}")
+    if engine == fallback:
+        return engine
+    reason = unsupported_reason(mechanism) or reason
+    if reason is None:
+        return "compiled"
+    if engine == "compiled":
+        raise error(f"engine 'compiled' cannot {task}: {reason}")
+    return fallback
 
 
 def compiled_model(mechanism: Mechanism) -> CompiledModel:

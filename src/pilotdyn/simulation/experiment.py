@@ -281,19 +281,12 @@ def simulate(mechanism: Mechanism, law: JointLaw, excitation, mounts,
 
 def _engine(mechanism: Mechanism, law: JointLaw, engine: str) -> str:
     """``compiled`` or ``pinocchio``: what runs :func:`simulate`'s loop (its ``engine`` argument)."""
-    if engine not in ("auto", "compiled", "pinocchio"):
-        raise SimulationError(f"engine must be 'auto', 'compiled' or 'pinocchio', got {engine!r}")
-    if engine == "pinocchio":
+    if engine == "pinocchio":  # needs neither numba nor the kernels' module
         return engine
-    from ..model.compiled import unsupported_reason
+    from ..model.compiled import choose_engine
 
-    reason = unsupported_reason(mechanism) or (None if law.is_linear else
-                                                f"the law {law.kind} is not linear")
-    if reason is None:
-        return "compiled"
-    if engine == "compiled":
-        raise SimulationError(f"engine 'compiled' cannot run this simulation: {reason}")
-    return "pinocchio"
+    return choose_engine(mechanism, engine, "pinocchio", SimulationError, "run this simulation",
+                         None if law.is_linear else f"the law {law.kind} is not linear")
 
 
 def _closure_violation(mechanism: Mechanism, Q: np.ndarray) -> tuple:

@@ -34,6 +34,11 @@ FIGURES = HERE.parent / "docs" / "figures"
 OUTSIDE = {"drag": ("lvi-bias", "cubic-bias", "exp-bias"), "exp": ("lvi-bias", "drag-bias")}
 
 
+def _nan(x):
+    """A JSON number, or NaN for None (a mode with no pair)."""
+    return float("nan") if x is None else float(x)
+
+
 def one(args):
     from pilotdyn.model.laws import law_family
     from pilotdyn.studies.law_choice import run_law_choice
@@ -102,8 +107,10 @@ def figures(results, seeds):
             rho = [r["scores"][kind]["motion_correlation"]["q^3"] for r in cub]
             axes[0].scatter(rho, g, color=colour, marker=marker, label=f"{kind}, {level}", alpha=0.7)
             kw = [r["scores"][kind]["versus_truth"]["stiffness_error_percent"][4] for r in cub]
-            f1 = [r["scores"][kind]["versus_truth"]["modes"][0]["frequency_error_percent"] for r in cub]
-            f2 = [r["scores"][kind]["versus_truth"]["modes"][1]["frequency_error_percent"] for r in cub]
+            # the imposed law's modes 1 and 2, each with the candidate's mode paired with it
+            # (match_modes; None, drawn as NaN, when the candidate has no mode there)
+            f1, f2 = ([_nan(r["scores"][kind]["versus_truth"]["modes"][k]["frequency_error_percent"]) for r in cub]
+                      for k in (0, 1))
             axes[1].scatter(np.full(len(kw), 0.0) + (0.1 if level == "low" else -0.1)
                             + (0 if kind == "lvi-bias" else 1), kw, color=colour, marker=marker, alpha=0.7)
             axes[2].scatter(f1, f2, color=colour, marker=marker, alpha=0.7, label=f"{kind}, {level}")
@@ -198,8 +205,8 @@ def main():
         for kind in ("lvi-bias", "cubic-bias"):
             g = [100 * r["scores"][kind]["lack_of_fit"] for r in cub]
             kw = [r["scores"][kind]["versus_truth"]["stiffness_error_percent"][4] for r in cub]
-            fm = [max(abs(m["frequency_error_percent"]) for m in r["scores"][kind]["versus_truth"]["modes"])
-                  for r in cub]
+            fm = [float(np.nanmax([abs(_nan(m["frequency_error_percent"]))
+                                   for m in r["scores"][kind]["versus_truth"]["modes"]])) for r in cub]
             print(f"cubic records, {level}, {kind}: residual predicted {np.median(g):.0f} % (median; "
                   f"{min(g):.0f} to {max(g):.0f}), wrist stiffness error {np.median(kw):+.1f} % "
                   f"({min(kw):+.1f} to {max(kw):+.1f}), largest mode frequency error {np.median(fm):.2f} % median")

@@ -108,3 +108,23 @@ def test_tables_are_fixed_width_with_spaced_signed_errors(table5_record):
         # every number ends under its header, and an error is signed and spaced off its value
         assert ln[end_imposed - 1] != " " and ln[end_value - 1] != " " and ln[end_error - 1] != " ", ln
         assert re.search(r"\d  +[+-]\d", ln), ln
+
+
+def test_pole_table_puts_near_equal_modes_on_their_rows_whatever_their_order():
+    """Two modes 0.5 % apart in frequency whose estimates swap order when sorted (as in
+    tests/test_model_linearization.py): each estimate goes on its own mode's row, and the
+    identified law's linearised modes too; a spurious pole gets a row of its own."""
+    from pilotdyn.studies.paper import pole_table
+
+    def d(f, z):
+        return {"frequency_hz": f, "damping_ratio": z}
+
+    imposed = [d(2.00, 0.30), d(2.01, 0.05)]
+    estimate = [d(2.004, 0.051), d(2.016, 0.29)]            # sorted by frequency: swapped
+    lines = pole_table([("N4SID identified", estimate + [d(40.0, 0.9)])],
+                       [("lin. imposed", imposed), ("lin. identified", estimate)])
+    rows = [ln.split() for ln in lines[3:]]
+    assert rows[0] == ["1", "mode", "2.016", "0.290", "2.000", "0.300", "2.016", "0.290"]
+    assert rows[1] == ["2", "mode", "2.004", "0.051", "2.010", "0.050", "2.004", "0.051"]
+    assert rows[2] == ["3", "(no", "mode)", "40.000", "0.900"]
+    assert len(rows) == 3

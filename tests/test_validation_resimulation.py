@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 from pilotdyn.cli import main
 from pilotdyn.estimation.identification import identify_power_balance
 from pilotdyn.estimation.reconstruction import reconstruct
-from pilotdyn.model.linearization import linearize
+from pilotdyn.model.linearization import linearize, match_modes
 from pilotdyn.simulation.run import run_scenario
 from pilotdyn.validation.resimulation import (
     load_feedthrough,
@@ -39,7 +39,7 @@ def test_table6_cl2_resimulation_and_poles(table6_identified):
     assert v.fit_percent >= 99.5
     assert v.axes == ("z",) and v.subspace["identified"]["order"] == v.subspace["imposed"]["order"]
     assert len(v.poles["identified"]) == len(v.poles["imposed"]) >= 1
-    for (f_i, z_i, *_), (f_0, z_0, *_) in zip(v.poles["identified"], v.poles["imposed"]):
+    for (f_0, z_0, *_), (f_i, z_i, *_) in match_modes(v.poles["imposed"], v.poles["identified"]).pairs:
         assert abs(f_i - f_0) <= 0.01 * f_0
         assert abs(z_i - z_0) <= 0.01
 

@@ -18,7 +18,7 @@ from scipy import signal
 from scipy.linalg import block_diag
 
 from pilotdyn.errors import PilotdynError
-from pilotdyn.model.linearization import LinearModel, Mode
+from pilotdyn.model.linearization import LinearModel, Mode, match_modes
 from pilotdyn.validation.subspace import (
     StateSpaceModel,
     decimate_record,
@@ -88,8 +88,11 @@ def as_arrays(poles):
 
 
 def assert_poles_close(poles, modes, rtol_frequency, atol_damping):
-    f, z = as_arrays(poles)
+    """Every true mode ``(f, ζ)`` has its pole (paired by match_modes, not by position)."""
     assert len(poles) == len(modes), poles
+    match = match_modes([Mode(*m) for m in modes], poles)
+    assert not match.unmatched_reference, poles
+    f, z = as_arrays([e for _, e in match.pairs])
     assert_allclose(f, [m[0] for m in modes], rtol=rtol_frequency)
     assert_allclose(z, [m[1] for m in modes], atol=atol_damping)
 

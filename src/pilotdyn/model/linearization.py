@@ -15,13 +15,14 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from ..checks import check_gravity
 from .dynamics import Dynamics, imposed_law
 from .laws import JointLaw
 from .mechanism import Mechanism
 
-__all__ = ["LinearModel", "linearize", "Mode", "one_per_pair", "sort_modes"]
+__all__ = ["LinearModel", "linearize", "Mode", "ModeMatch", "match_modes", "one_per_pair", "sort_modes"]
 
 
 class Mode(NamedTuple):
@@ -59,6 +60,19 @@ class Mode(NamedTuple):
         if not np.isfinite(mag):          # discrete pole at z = 0: s -> -inf
             return cls(float("inf"), 1.0)
         return cls(float(mag / (2.0 * np.pi)), float(-s.real / mag))
+
+    @property
+    def pole(self) -> complex:
+        """The pole ``s`` of the mode with ``Im(s) >= 0``, 1/s: the inverse of :meth:`of_pole`.
+
+        ``s = ω (-ζ + j √(1 - ζ²))`` with ``ω = 2π f`` (rad/s) and ``ζ`` clipped to [-1, 1]; a
+        real pole (``|ζ| = 1``) has ``Im(s) = 0``; ``f = inf`` gives ``-inf``.
+        """
+        w = 2.0 * np.pi * float(self.frequency_hz)
+        if not np.isfinite(w):
+            return complex(-np.inf, 0.0)
+        z = float(np.clip(self.damping_ratio, -1.0, 1.0))
+        return complex(-z * w, w * np.sqrt(1.0 - z * z))
 
     @property
     def unstable(self) -> bool:
@@ -102,8 +116,9 @@ def sort_modes(modes) -> list[Mode]:
 
     The linearised mechanism's modes (:meth:`LinearModel.modes`) and a state-space model's
     poles (:meth:`pilotdyn.validation.subspace.StateSpaceModel.poles`, the identified ones)
-    are listed in this order, so that the k-th of each are compared (validate's report,
-    ``compare-laws``' modes against the imposed law).
+    are listed in this order. Two sets of modes are compared through :func:`match_modes`,
+    never by position: two modes of near-equal frequencies swap places in this order at the
+    smallest error.
 
     Parameters
     ----------
@@ -115,6 +130,134 @@ def sort_modes(modes) -> list[Mode]:
         Ascending ``frequency_hz`` (Hz); equal frequencies by ascending ``damping_ratio``.
     """
     return sorted(modes, key=lambda m: (m.frequency_hz, m.damping_ratio))
+
+
+@dataclass(frozen=True)
+class ModeMatch:
+    """Which estimated mode is paired with each reference mode (:func:`match_modes`).
+
+    Attributes
+    ----------
+    reference : tuple of Mode
+        The reference modes (e.g. the linearised mechanism's with the imposed law), in the
+        order given.
+    estimate : tuple of Mode
+        The estimated modes (identified poles, another law's linearised modes), in the
+        order given.
+    index : tuple of (int or None)
+        Per reference mode, in the reference's order: the index into ``estimate`` of its
+        pair, None when it is unmatched.
+    distance : tuple of (float or None)
+        Per reference mode: ``|s_ref - s_est| / |s_ref|`` of its pair (dimensionless; ``s``
+        the pole with ``Im(s) >= 0``, :attr:`Mode.pole`), None when it is unmatched.
+    """
+
+    reference: tuple
+    estimate: tuple
+    index: tuple
+    distance: tuple
+
+    @property
+    def pairs(self) -> tuple:
+        """``(reference mode, estimated mode)`` of every matched reference mode, in the
+        reference's order."""
+        return tuple((r, self.estimate[j]) for r, j in zip(self.reference, self.index) if j is not None)
+
+    @property
+    def unmatched_reference(self) -> tuple:
+        """Indices into :attr:`reference` of the modes without a pair (ascending)."""
+        return tuple(i for i, j in enumerate(self.index) if j is None)
+
+    @property
+    def unmatched_estimate(self) -> tuple:
+        """Indices into :attr:`estimate` of the modes paired with no reference mode (ascending)."""
+        used = set(j for j in self.index if j is not None)
+        return tuple(j for j in range(len(self.estimate)) if j not in used)
+
+    def errors(self) -> list:
+        """Errors of the estimate on each reference mode, in the reference's order.
+
+        Returns
+        -------
+        list of dict
+            ``frequency_error_percent`` (``100 (f_est - f_ref) / f_ref``) and
+            ``damping_ratio_error_percent`` (``100 (ζ_est - ζ_ref) / ζ_ref``), %; None for an
+            unmatched reference mode or a zero reference value.
+        """
+        def pct(a, b):
+            return 100.0 * (a - b) / b if b != 0.0 and np.isfinite(b) else None
+        out = []
+        for r, j in zip(self.reference, self.index):
+            e = None if j is None else self.estimate[j]
+            out.append({"frequency_error_percent": None if e is None else pct(e.frequency_hz, r.frequency_hz),
+                        "damping_ratio_error_percent": None if e is None else pct(e.damping_ratio, r.damping_ratio)})
+        return out
+
+
+def _pole_distance(reference: Mode, estimate: Mode) -> float:
+    """``|s_ref - s_est| / |s_ref|``; 0 between two poles at the origin or two at infinity; inf
+    from a reference pole at the origin to any other, and from a pole at infinity to a finite one."""
+    a, b = reference.pole, estimate.pole
+    if not (np.isfinite(a) and np.isfinite(b)):
+        return 0.0 if np.isinf(a.real) and np.isinf(b.real) else float("inf")
+    if a == 0.0:
+        return 0.0 if b == 0.0 else float("inf")
+    return float(abs(a - b) / abs(a))
+
+
+def match_modes(reference, estimate, tolerance: float | None = None) -> ModeMatch:
+    """Pair estimated modes with reference modes by the least total distance of their poles.
+
+    The pairing is an assignment (``scipy.optimize.linear_sum_assignment``) on the
+    distance ``|s_ref - s_est| / |s_ref|`` between the poles (:attr:`Mode.pole`, 1/s, upper
+    half-plane): one estimate per reference mode at most, the sum of the distances of the
+    pairs the least. Unlike the k-th with the k-th of :func:`sort_modes`' order, it does not
+    swap two modes of near-equal frequencies when a small error reverses their order. With
+    unequal counts the extra modes of the longer list are left unmatched.
+
+    Parameters
+    ----------
+    reference : iterable of Mode
+        The modes compared against (frequency Hz, damping ratio), e.g. the linearised
+        mechanism's with the imposed law.
+    estimate : iterable of Mode
+        The modes to pair with them (identified poles, another law's linearised modes).
+    tolerance : float, optional
+        Largest distance of a pair (dimensionless, ``>= 0``; e.g. 0.15: the poles within
+        15 % of the reference pole's magnitude). The assignment then pairs as many modes
+        within it as can be, then the least total distance; a reference mode with no
+        estimate within it is unmatched. Default: no limit (every pair of finite distance).
+
+    Returns
+    -------
+    ModeMatch
+        The pairs in the reference's order (``index``, ``distance``, ``pairs``, ``errors()``)
+        and which reference and estimated modes are unmatched.
+
+    Raises
+    ------
+    ValueError
+        (:class:`pilotdyn.errors.PilotdynError`) when ``tolerance`` is negative or not a number.
+    """
+    from ..errors import PilotdynError
+
+    ref, est = tuple(reference), tuple(estimate)
+    if tolerance is not None and not (np.isfinite(tolerance) and tolerance >= 0.0):
+        raise PilotdynError(f"tolerance must be a non-negative number, got {tolerance!r}")
+    limit = float("inf") if tolerance is None else float(tolerance)
+    dist = np.array([[_pole_distance(r, e) for e in est] for r in ref], dtype=float).reshape(len(ref), len(est))
+    allowed = np.isfinite(dist) & (dist <= limit)
+    index = [None] * len(ref)
+    if allowed.any():
+        # a pair outside the limit costs more than any set of pairs inside it: the
+        # assignment makes as many allowed pairs as it can, then the least total distance
+        big = (min(dist.shape) + 1) * (float(dist[allowed].max()) + 1.0)
+        rows, cols = scipy.optimize.linear_sum_assignment(np.where(allowed, dist, big))
+        for i, j in zip(rows, cols):
+            if allowed[i, j]:
+                index[i] = int(j)
+    return ModeMatch(reference=ref, estimate=est, index=tuple(index),
+                     distance=tuple(None if j is None else float(dist[i, j]) for i, j in enumerate(index)))
 
 
 def one_per_pair(eigenvalues) -> np.ndarray:

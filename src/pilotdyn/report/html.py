@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ..io.files import atomic_path
 from ..model.linearization import Mode
+from .text import MODE_ROW_TOLERANCE, mode_rows
 
 __all__ = ["write_report", "write_comparison_report", "write_page"]
 
@@ -75,22 +76,28 @@ def write_report(path, result: dict, validation: dict, figures: list[tuple[Path,
     linear = validation.get("linear_modes", {})
     cols = [k for k in ("imposed", "measured", "identified") if k in poles]
     lin_cols = [k for k in ("imposed", "identified") if k in linear]
-    n = max([len(poles[k]) for k in cols] + [len(linear[k]) for k in lin_cols] + [0])
+    groups = [poles[k] for k in cols] + [linear[k] for k in lin_cols]
+    # rows: the linearised modes of the imposed law (else of the identified one, else the
+    # first model's poles); every column paired with them (mode_rows, match_modes)
+    ref = (groups[len(cols)] if lin_cols else groups[0] if groups else [])
+    row_source = (f"modes of the linearised mechanism with the {lin_cols[0]} law" if lin_cols
+                  else f"poles of the N4SID model, {cols[0]}" if cols else "")
 
     def mark(pz):
         out = Mode.from_dict(pz).flags()
         return f' <span class="flag">{out}</span>' if out else ""
 
-    for i in range(n):
-        cells = []
-        for group in ([(poles, k) for k in cols] + [(linear, k) for k in lin_cols]):
-            src, k = group
-            if i < len(src[k]):
-                pz = src[k][i]
-                cells.append(f"<td>{pz['frequency_hz']:.3f}</td><td>{pz['damping_ratio']:.3f}{mark(pz)}</td>")
+    by_mode = mode_rows([Mode.from_dict(m) for m in ref], [[Mode.from_dict(p) for p in g] for g in groups])
+    for n, (on_mode, cells) in enumerate(by_mode):
+        tds = []
+        for g, j in zip(groups, cells):
+            if j is None:
+                tds.append("<td>–</td><td>–</td>")
             else:
-                cells.append("<td>–</td><td>–</td>")
-        pole_rows.append(f"<tr><td class='l'>pole {i + 1}</td>{''.join(cells)}</tr>")
+                pz = g[j]
+                tds.append(f"<td>{pz['frequency_hz']:.3f}</td><td>{pz['damping_ratio']:.3f}{mark(pz)}</td>")
+        label = f"mode {n + 1}" if on_mode else "(no mode)"
+        pole_rows.append(f"<tr><td class='l'>{label}</td>{''.join(tds)}</tr>")
     sub = validation.get("subspace", {})
     pole_head = "".join(f"<th colspan=2>N4SID, {k} (order {sub.get(k, {}).get('order', '?')})</th>" for k in cols) \
         + "".join(f"<th colspan=2>linearised, {k} law</th>" for k in lin_cols)
@@ -102,8 +109,10 @@ def write_report(path, result: dict, validation: dict, figures: list[tuple[Path,
         f"{first.get('decimation', 1)} to {first.get('sample_rate_hz', float('nan')):g} Hz; model order "
         f"chosen from the largest gap of the Hankel singular values (first: {sv}); "
         f"<span class='flag'>*</span> = pole not found within 1 % and 0.05 in the models of the next two "
-        f"orders, <span class='flag'>!</span> = unstable. The linearised mechanism's modes are beside "
-        f"them: a mode the record does not excite is not identified.</p>") if cols else ""
+        f"orders, <span class='flag'>!</span> = unstable. Rows: the {row_source}; each column's poles or modes "
+        f"are paired with them (least total |s<sub>row</sub> − s| / |s<sub>row</sub>|, each within "
+        f"{100 * MODE_ROW_TOLERANCE:g} %), the others are listed below as (no mode): a mode the record does not excite "
+        f"is not identified.</p>") if cols else ""
     if validation["diverged"]:
         status = f'<p class="bad">The re-simulation with the identified law diverged: ' \
                  f'{html.escape(validation["reason"])}. No fit or identified poles are reported.</p>'

@@ -15,8 +15,8 @@ from ..estimation.identification import FLAG_ABBREVIATIONS, identify_power_balan
 from ..estimation.impedance import format_impedance, identify_impedance
 from ..estimation.reconstruction import reconstruct
 from ..io.scenario import load_preset, scenario_gravity
-from ..model.linearization import Mode
-from ..report.text import cell_number, cell_signed, text_table
+from ..model.linearization import Mode, match_modes
+from ..report.text import cell_number, cell_signed, mode_rows, text_table
 from ..simulation.run import run_scenario
 from ..validation.resimulation import validate
 
@@ -193,9 +193,11 @@ def _pole_cells(pole) -> tuple[str, str]:
 def pole_table(columns: list, linear: list) -> list:
     """Rows of a pole table: N4SID poles matched to the linearised mechanism's modes.
 
-    Each row is one mode of the first linearised column; an N4SID pole goes on the row of
-    the mode nearest in frequency (within 15 %, one pole per row and column); the poles
-    that match no mode get rows of their own below, marked ``(no mode)``.
+    Each row is one mode of the first linearised column; the poles of every N4SID column and
+    the modes of every other linearised column are paired with them by
+    :func:`pilotdyn.report.text.mode_rows` (least total pole distance
+    ``|s_mode - s| / |s_mode|``, each within 15 %; one per row and column); the poles (and
+    linearised modes) that match no mode get rows of their own below, marked ``(no mode)``.
 
     Parameters
     ----------
@@ -210,23 +212,8 @@ def pole_table(columns: list, linear: list) -> list:
     list of str
         Header lines, a rule and rows (:func:`pilotdyn.report.text.text_table`).
     """
-    ref = linear[0][1] if linear else []
-    rows = [[m] for m in ref]                     # row -> reference mode
-    assign = []                                   # per column: row index -> pole
-    extra = []
-    for _, poles in columns:
-        taken = {}
-        for p in poles or []:
-            best = None
-            for r, (m,) in enumerate(rows[:len(ref)]):
-                d = abs(p["frequency_hz"] - m["frequency_hz"]) / m["frequency_hz"]
-                if d <= 0.15 and r not in taken and (best is None or d < best[0]):
-                    best = (d, r)
-            if best is None:
-                extra.append(p)
-            else:
-                taken[best[1]] = p
-        assign.append(taken)
+    groups = [poles or [] for _, poles in columns + linear]
+    ref = [Mode.from_dict(m) for m in (linear[0][1] if linear else [])]
     header = [["pole", ""], ["", ""]]
     align = "ll"
     for h, _ in columns + linear:
@@ -234,25 +221,11 @@ def pole_table(columns: list, linear: list) -> list:
         header[1] += ["f, Hz", "damping"]
         align += "rr"
     body = []
-    for r, (m,) in enumerate(rows):
-        cells = [str(r + 1), "mode"]
-        for taken in assign:
-            cells += list(_pole_cells(taken.get(r)))
-        for _, modes in linear:
-            cells += list(_pole_cells(modes[r] if r < len(modes) else None))
-        body.append(cells)
-    # poles that match no mode of the mechanism, per column
-    n_extra = 0
-    for ci, (_, poles) in enumerate(columns):
-        for p in poles or []:
-            if any(p is q for q in assign[ci].values()):
-                continue
-            cells = [str(len(rows) + n_extra + 1), "(no mode)"]
-            for cj in range(len(columns)):
-                cells += list(_pole_cells(p)) if cj == ci else ["", ""]
-            cells += ["", ""] * len(linear)
-            body.append(cells)
-            n_extra += 1
+    for n, (on_mode, cells) in enumerate(mode_rows(ref, [[Mode.from_dict(p) for p in g] for g in groups])):
+        row = [str(n + 1), "mode" if on_mode else "(no mode)"]
+        for g, j in zip(groups, cells):
+            row += list(_pole_cells(g[j] if j is not None else None)) if on_mode or j is not None else ["", ""]
+        body.append(row)
     return text_table(header, body, align)
 
 
@@ -271,6 +244,15 @@ POLE_NOTE = ("  N4SID from the seat acceleration of the excited axes to the coll
              "* = not found within 1 % / 0.05 at the next two orders, ! = unstable; linearised = the "
              "mechanism's modes about the initial configuration (a mode the record does not excite has no "
              "N4SID pole; a linearised column equal to an earlier one to 1e-9 is shown once)")
+
+
+def _same_modes(a: list, b: list) -> bool:
+    """Whether two lists of mode dicts are the same modes to 1e-9 (paired by match_modes)."""
+    m = match_modes([Mode.from_dict(x) for x in a], [Mode.from_dict(x) for x in b])
+    if len(a) != len(b) or m.unmatched_reference:
+        return False
+    return bool(np.allclose([[r.frequency_hz, r.damping_ratio] for r, _ in m.pairs],
+                            [[e.frequency_hz, e.damping_ratio] for _, e in m.pairs], rtol=1e-9, atol=1e-12))
 
 
 def format_poles(case: CaseResult) -> str:
@@ -312,9 +294,7 @@ def format_poles(case: CaseResult) -> str:
                            v["linear_modes"]["identified"]))
     unique = []
     for h, modes in linear:   # the same law linearised twice (e.g. Z and XYZ excitation) shows once
-        if not any(np.allclose([[m["frequency_hz"], m["damping_ratio"]] for m in modes],
-                               [[m["frequency_hz"], m["damping_ratio"]] for m in other], rtol=1e-9, atol=1e-12)
-                   for _, other in unique if len(other) == len(modes)):
+        if not any(_same_modes(other, modes) for _, other in unique):
             unique.append((h, modes))
     lines += pole_table(cols, unique)
     for (label, _, _), v in zip(case.columns, vals):

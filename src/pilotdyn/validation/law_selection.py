@@ -409,8 +409,12 @@ def _resimulated_fit(records, law, blocks_of_record, fold):
 
 def _versus_truth(record: Record, law: JointLaw, imposed: JointLaw) -> dict:
     """The bias of a candidate on the linearised stiffness, damping and modes (the impedance
-    about the initial configuration) against the imposed law."""
-    from ..model.linearization import linearize
+    about the initial configuration) against the imposed law.
+
+    ``modes`` lists the imposed law's linearised modes in their order, each with the
+    candidate's mode paired with it by :func:`pilotdyn.model.linearization.match_modes`
+    (None when the candidate has fewer); ``unmatched_modes`` the candidate's others."""
+    from ..model.linearization import linearize, match_modes
 
     def pct(a, b):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -422,11 +426,13 @@ def _versus_truth(record: Record, law: JointLaw, imposed: JointLaw) -> dict:
     try:
         mine = linearize(record.mechanism, law, record.gravity, preload="law").modes()
         ref = linearize(record.mechanism, imposed, record.gravity, preload="law").modes()
-        out["modes"] = [{"frequency_hz": m.frequency_hz, "damping_ratio": m.damping_ratio,
+        match = match_modes(ref, mine)
+        out["modes"] = [{"frequency_hz": None if j is None else mine[j].frequency_hz,
+                         "damping_ratio": None if j is None else mine[j].damping_ratio,
                          "imposed_frequency_hz": r.frequency_hz, "imposed_damping_ratio": r.damping_ratio,
-                         "frequency_error_percent": 100.0 * (m.frequency_hz - r.frequency_hz) / r.frequency_hz,
-                         "damping_ratio_error_percent": 100.0 * (m.damping_ratio - r.damping_ratio) / r.damping_ratio}
-                        for m, r in zip(mine, ref)]
+                         **err}
+                        for r, j, err in zip(ref, match.index, match.errors())]
+        out["unmatched_modes"] = [mine[j].to_dict() for j in match.unmatched_estimate]
     except PilotdynError as exc:
         out["modes"] = str(exc)
     return out

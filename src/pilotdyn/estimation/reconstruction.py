@@ -44,7 +44,7 @@ from ..model.sensors import add_imu_frames
 from ..progress import progress_bar
 
 __all__ = ["Motion", "ReconstructionWeights", "reconstruct", "integrate_rates", "motion_from_truth", "redundant_step",
-           "solve_redundant"]
+           "solve_redundant", "sensor_point_accelerations"]
 
 IMUS = ("upper_arm", "forearm")
 
@@ -470,6 +470,51 @@ def _solve_accelerations(kin, frames, pl, J, C, Q, V, acc_meas, Wa_all, time, sp
     A = _constrained_lsq(np.swapaxes(Jp, 1, 2) @ WJp, np.einsum("nki,nk->ni", WJp, acc_meas - drift),
                          C, -cdrift, time, everything, split)
     return A, np.einsum("nij,nj->ni", Jp, A) + drift - acc_meas
+
+
+def sensor_point_accelerations(mechanism: Mechanism, frames, q: np.ndarray, v: np.ndarray, time: np.ndarray,
+                               acceleration: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Joint accelerations from the accelerations of sensor points, the closure kept exactly.
+
+    Per sample, ``q̈`` minimises ``|Σ_i (J_i q̈ + J̇_i q̇) - a_i|²`` subject to
+    ``J_c q̈ = -J̇_c q̇`` (the acceleration equations of Eq. 9's accelerometer group, equal
+    weights): ``J_i`` the linear Jacobian of sensor point ``i``, world axes, at ``q``.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    frames : sequence of 2 (int, (ndarray of shape (3, 3), ndarray of shape (3,)))
+        Per sensor (``upper_arm``, ``forearm``), the joint it moves with and its placement in that joint's frame
+        (rotation, m), as :meth:`pilotdyn.model.kinematics.BatchKinematics.frame` returns it.
+    q, v : ndarray of shape (n, 8)
+        rad, rad/s: coordinates on the closure and rates tangent to it.
+    time : ndarray of shape (n,)
+        s (names a sample should one be singular).
+    acceleration : ndarray of shape (n, 6)
+        m/s^2, each sensor point's acceleration relative to the seat, world axes
+        (``R f + g - a_seat`` for an accelerometer).
+
+    Returns
+    -------
+    a : ndarray of shape (n, 8)
+        rad/s^2.
+    residual : ndarray of shape (n, 6)
+        m/s^2, ``J q̈ + J̇ q̇ - acceleration``.
+    """
+    kin = BatchKinematics(mechanism)
+    n = q.shape[0]
+    pl = kin.placements(q)
+    if len(frames) != len(IMUS):
+        raise ReconstructionError(f"sensor_point_accelerations needs {len(IMUS)} sensor frames, got {len(frames)}")
+    J = np.zeros((n, 1 + 6 * len(frames), q.shape[1]))
+    for i, (joint, local) in enumerate(frames):
+        pf = kin.frame_placement(pl, joint, local)[1]
+        kin.point_jacobian(pl, joint, pf, out=J[:, 1 + 6 * i:7 + 6 * i])
+    _, C = kin.closure(pl)
+    piv = qr(mechanism.closure_jacobian(mechanism.q0()), pivoting=True)[2]
+    split = (np.sort(piv[:6]), np.sort(piv[6:]))
+    W = np.broadcast_to(np.eye(6), (n, 6, 6))
+    return _solve_accelerations(kin, frames, pl, J, C, q, v, acceleration, W, time, split)
 
 
 def _constrained_lsq(H, g, C, c, time, rows, split):

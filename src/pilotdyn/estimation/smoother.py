@@ -14,6 +14,19 @@ measured above the excitation band); the coordinates are ``q0 + N z`` with the c
 ``u`` (held at ``q0`` below 0.05 Hz); accelerations from the derivative of ``u`` low-passed above the band; then
 :func:`pilotdyn.estimation.reconstruction.integrate_rates` merges coordinates and rates and
 puts every sample back on the closure.
+
+The accelerations can instead come from the accelerometers (``accelerations =
+"accelerometers"``, :func:`accelerometer_accelerations`): each sensor's specific force,
+turned to world axes by the *mechanism's* orientation of the sensor at the smoothed ``q``
+(not the fused one), gives its point's acceleration relative to the seat, ``R f + g -
+a_seat``, and the accelerations of both points with the closure's acceleration equations
+give ``q̈``. The derivative of a gyroscope's white noise grows with frequency while an
+accelerometer's noise is flat: on the virtual measured test the in-band error of the grip's
+acceleration is 0.02 rad/s² instead of 0.05-0.12 (docs/measured.md). The accelerometers need
+each sensor's mounting better than the import gives it (a 2 cm offset error puts 10-20 % of
+the relative acceleration into the wrong place): the offset and a rotation correction of each
+sensor are estimated first, by least squares on the accelerometer equations over the band
+where the gyroscope-derived accelerations are accurate.
 """
 
 from __future__ import annotations
@@ -23,11 +36,16 @@ from scipy.interpolate import make_interp_spline
 from scipy.signal import butter, sosfiltfilt
 
 from ..errors import ExperimentFileError
+from ..model.kinematics import BatchKinematics
 from ..model.mechanism import Mechanism
+from ..model.sensors import ImuMount
 from .calibration import rate_model
-from .reconstruction import Motion, integrate_rates
+from .reconstruction import IMUS, Motion, integrate_rates, sensor_point_accelerations
 
-__all__ = ["gyro_motion"]
+__all__ = ["gyro_motion", "accelerometer_accelerations", "ACCELERATIONS"]
+
+#: where :func:`gyro_motion` takes the accelerations from
+ACCELERATIONS = ("gyroscopes", "accelerometers")
 
 COLLECTIVE_CROSSOVER_HZ = 1.0
 COLLECTIVE_NOISE_ABOVE_HZ = 45.0  # see the docstring of gyro_motion
@@ -42,7 +60,8 @@ def _noise_level(x: np.ndarray, rate: float, above_hz: float) -> np.ndarray:
 
 
 def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
-                lowpass_hz: float = 25.0, noise_above_hz: float = 30.0) -> Motion:
+                lowpass_hz: float = 25.0, noise_above_hz: float = 30.0,
+                accelerations: str = "gyroscopes", gravity: np.ndarray | None = None) -> Motion:
     """Joint motion from the gyroscopes and the collective (module docstring).
 
     Parameters
@@ -64,6 +83,12 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
         sensor dominates the rate along ``n_7``. Chosen on the virtual measured test (seed 0,
         12-bit collective): the damping seen at the collective came out +25 % with the noise
         measured above 30 Hz, +9.6 % above 45 Hz, +0.9 % without quantisation either way.
+    accelerations : {'gyroscopes', 'accelerometers'}
+        ``gyroscopes``: the derivative of the smoothed rates; ``accelerometers``: from the
+        accelerometers through the mechanism (:func:`accelerometer_accelerations`).
+    gravity : ndarray of shape (3,), optional
+        m/s^2, world, what the accelerometers sense (default ``(0, 0, -9.80665)``); used with
+        ``accelerometers`` only.
 
     Returns
     -------
@@ -76,6 +101,8 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
     ExperimentFileError
         Fewer than 12 samples, or a rate too low for ``noise_above_hz``.
     """
+    if accelerations not in ACCELERATIONS:
+        raise ExperimentFileError(f"accelerations must be one of {', '.join(ACCELERATIONS)}, got {accelerations!r}")
     t = experiment.time
     n = t.size
     rate = experiment.sample_rate
@@ -119,4 +146,154 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
     motion = Motion(time=t, q=q, v=u @ N.T, a=u_dot @ N.T,
                     seat_acceleration=np.asarray(experiment.seat_acceleration, dtype=float),
                     source="gyro", fit_rms=fit)
-    return integrate_rates(mechanism, motion, crossover_hz)
+    motion = integrate_rates(mechanism, motion, crossover_hz)
+    if accelerations == "accelerometers":
+        from ..model.dynamics import gravity_vector
+
+        g = gravity_vector(True) if gravity is None else np.asarray(gravity, dtype=float)
+        motion = accelerometer_accelerations(mechanism, experiment, motion, g)[0]
+    return motion
+
+
+#: m and rad, prior standard deviations of each component of the offset and rotation corrections
+OFFSET_PRIOR_M = 0.03
+ROTATION_PRIOR_RAD = np.radians(1.0)
+
+
+def _effective_samples(band_hz, n: int, rate: float) -> float:
+    """Independent samples per axis of a band-passed record of ``n`` samples: ``2 B T``."""
+    return max(2.0 * (band_hz[1] - band_hz[0]) * n / rate, 1.0)
+
+
+def _sensor_frame(mechanism: Mechanism, mount: ImuMount) -> tuple:
+    """The joint a sensor moves with and its placement ``(R, p)`` in that joint's frame."""
+    R, p = mount.rotation_matrix, np.asarray(mount.offset, dtype=float)
+    body = mechanism.body_placements.get(mount.segment)
+    if body is not None:                     # an .osim body frame apart from its joint's
+        Rb, pb = np.array(body.rotation), np.array(body.translation)
+        R, p = Rb @ R, Rb @ p + pb
+    return mechanism.body_joints[mount.segment], (R, p)
+
+
+def _skew_rows(x: np.ndarray) -> np.ndarray:
+    """``[x×]`` of each row, shape (n, 3, 3)."""
+    S = np.zeros(x.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -x[..., 2], x[..., 1], -x[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = x[..., 2], -x[..., 1], x[..., 0]
+    return S
+
+
+def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion, gravity: np.ndarray,
+                                band_hz: tuple = (0.3, 5.0), crossover_hz: float = 0.1,
+                                iterations: int = 2) -> tuple[Motion, tuple]:
+    """The joint accelerations of a motion from the accelerometers (module docstring).
+
+    1. **Mounting** (``iterations`` Gauss-Newton passes): per sensor, the accelerometer
+       equation ``R_S f + g - a_seat = J_p q̈ + J̇_p q̇`` (world axes, ``R_S`` the sensor's
+       orientation at the motion's ``q``) is linearised in a change ``δr`` of the offset
+       (segment axes, m) and ``δ`` of the rotation (sensor axes, rad):
+       ``e = [α×] R_B δr + R_S [f×] δ`` with ``e`` the equation's residual at the motion's
+       own accelerations ``q̈`` and ``α`` the segment's angular acceleration; the 6 unknowns
+       by least squares over ``band_hz`` (the record's first and last ``max(2 s, 1 / f_low)``
+       left out: the filters' transients), each column and ``e`` band-passed alike (what the
+       accelerometer bias and the gravity's constant part would confound is left out), with
+       Gaussian priors of :data:`OFFSET_PRIOR_M` and :data:`ROTATION_PRIOR_RAD` per component
+       (the residual's variance counted over the band's ``2 B T`` independent samples), so that
+       the directions the band does not determine stay where the import put them.
+    2. **Accelerations**: ``q̈`` from both points' accelerations with the closure kept
+       (:func:`pilotdyn.estimation.reconstruction.sensor_point_accelerations`), then below
+       ``crossover_hz`` replaced by the motion's own (the accelerometers' bias and drift):
+       ``q̈ = q̈_acc - L(q̈_acc - q̈_motion)``, ``L`` a zero-phase 2nd-order Butterworth
+       low-pass.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    experiment : Experiment
+        ``imus[name].specific_force`` (n, 3) m/s^2, sensor axes; ``seat_acceleration`` (n, 3)
+        m/s^2, world; ``mounts`` (the import's); uniform ``time`` (n,) s.
+    motion : Motion
+        ``q``, ``v`` (n, 8) on the closure (the gyro motion's), ``a`` its accelerations,
+        used for the mounting's regressors and below the crossover.
+    gravity : ndarray of shape (3,)
+        m/s^2, world.
+    band_hz : (float, float)
+        Hz, band of the mounting fit.
+    crossover_hz : float
+        Hz.
+    iterations : int
+        Passes of the mounting fit (0: the experiment's mounts as they are).
+
+    Returns
+    -------
+    motion : Motion
+        ``a`` replaced; ``source`` gains ``+acc``; ``fit_rms`` gains ``accelerometer`` (m/s^2,
+        RMS residual of the accelerometer equations in band) and, per sensor,
+        ``offset_change_<name>_mm`` and ``rotation_change_<name>_deg``.
+    mounts : tuple of ImuMount
+        The mountings the accelerations were computed with.
+    """
+    from dataclasses import replace
+    from scipy.spatial.transform import Rotation
+
+    t = experiment.time
+    rate = experiment.sample_rate
+    if not (0.0 < band_hz[0] < band_hz[1] < 0.5 * rate) or not (0.0 < crossover_hz < 0.5 * rate):
+        raise ExperimentFileError(f"accelerometer accelerations: band {band_hz} Hz and crossover {crossover_hz} Hz "
+                                  f"must lie between 0 and {0.5 * rate:g} Hz")
+    q, v, a_m = motion.q, motion.v, motion.a
+    g = np.asarray(gravity, dtype=float)
+    seat = np.asarray(experiment.seat_acceleration, dtype=float)
+    kin = BatchKinematics(mechanism)
+    pl = kin.placements(q)
+    sos = butter(2, band_hz, btype="bandpass", fs=rate, output="sos")
+    by_name = {m.name: m for m in experiment.mounts}
+    mounts = [by_name[name] for name in IMUS]
+    fit = dict(motion.fit_rms)
+    # the fit leaves out the record's ends, where the filters' transients are (the smoothed
+    # rates' included): 1 / (lower band edge), at least 2 s, at each end
+    edge = max(2.0, 1.0 / band_hz[0])
+    inner = (t >= t[0] + edge) & (t <= t[-1] - edge)
+    if inner.sum() < 100:
+        raise ExperimentFileError(f"accelerometer accelerations: the record is too short for the mounting fit "
+                                  f"(needs more than {2 * edge:g} s)")
+
+    def point(m):
+        joint, local = _sensor_frame(mechanism, m)
+        Rs, ps = kin.frame_placement(pl, joint, local)
+        f = np.asarray(experiment.imus[m.name].specific_force, dtype=float)
+        return joint, local, Rs, ps, f, np.einsum("nij,nj->ni", Rs, f) + g - seat
+
+    for _ in range(iterations):
+        for k, m in enumerate(mounts):
+            joint, local, Rs, ps, f, meas = point(m)
+            J = kin.point_jacobian(pl, joint, ps)
+            e = meas - np.einsum("nij,nj->ni", J[:, :3], a_m) - kin.point_drift(pl, joint, ps, v)
+            alpha = np.einsum("nij,nj->ni", J[:, 3:], a_m)
+            Rb = Rs @ m.rotation_matrix.T
+            X = np.concatenate([_skew_rows(alpha) @ Rb, Rs @ _skew_rows(f)], axis=2)   # (n, 3, 6)
+            Xb = sosfiltfilt(sos, X.reshape(len(t), 18), axis=0).reshape(-1, 3, 6)[inner].reshape(-1, 6)
+            eb = sosfiltfilt(sos, e, axis=0)[inner].reshape(-1)
+            # Gaussian prior on the corrections (what the import leaves: offsets up to a few cm,
+            # rotations within about a degree): the directions the band does not determine
+            # (a segment turning about one axis leaves the offset along it unseen) stay put
+            sigma2 = float(np.mean(eb**2)) * eb.size / (3 * _effective_samples(band_hz, int(inner.sum()), rate))
+            H = Xb.T @ Xb / sigma2 + np.diag(np.r_[np.full(3, OFFSET_PRIOR_M ** -2), np.full(3, ROTATION_PRIOR_RAD ** -2)])
+            sol = np.linalg.solve(H, Xb.T @ eb / sigma2)
+            rot = (Rotation.from_matrix(m.rotation_matrix) * Rotation.from_rotvec(sol[3:])).as_rotvec()
+            mounts[k] = ImuMount(m.name, m.segment, np.asarray(m.offset, dtype=float) + sol[:3], rot)
+    rel, frames = [], []
+    residual_band = []
+    for k, m in enumerate(mounts):
+        joint, local, Rs, ps, f, meas = point(m)
+        frames.append((joint, local))
+        rel.append(meas)
+        m0 = by_name[m.name]
+        fit[f"offset_change_{m.name}_mm"] = float(1e3 * np.linalg.norm(np.asarray(m.offset) - np.asarray(m0.offset)))
+        fit[f"rotation_change_{m.name}_deg"] = float(np.degrees(
+            Rotation.from_matrix(m0.rotation_matrix.T @ m.rotation_matrix).magnitude()))
+    A, res = sensor_point_accelerations(mechanism, frames, q, v, t, np.concatenate(rel, axis=1))
+    lp = butter(2, crossover_hz, fs=rate, output="sos")
+    A = A - sosfiltfilt(lp, A - a_m, axis=0)
+    fit["accelerometer"] = float(np.sqrt(np.mean(sosfiltfilt(sos, res, axis=0)[inner] ** 2)))
+    return replace(motion, a=A, source=motion.source + "+acc", fit_rms=fit), tuple(mounts)

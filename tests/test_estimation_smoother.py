@@ -1,0 +1,63 @@
+"""The gyro motion's accelerations from the accelerometers (estimation/smoother.py), against the
+simulation's own motion (the independent reference: the integrated equations of motion)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pilotdyn.estimation.smoother import accelerometer_accelerations, gyro_motion
+from pilotdyn.io.scenario import load_preset, parse_scenario
+from pilotdyn.model.sensors import ImuMount
+from pilotdyn.simulation.run import run_scenario
+
+
+@pytest.fixture(scope="module")
+def record():
+    exp = run_scenario(load_preset("table6").with_test(duration=12.0), progress=False)
+    mech = parse_scenario(exp.scenario).model.build_mechanism()
+    g = np.asarray(exp.truth.gravity, dtype=float)
+    return exp, mech, g, gyro_motion(mech, exp)
+
+
+def _rel_rms(got, true, mid=slice(300, -300)):
+    return np.sqrt(np.mean((got[mid] - true[mid]) ** 2)) / np.sqrt(np.mean(true[mid] ** 2))
+
+
+def test_exact_accelerometers_give_the_simulated_accelerations(record):
+    exp, mech, g, motion = record
+    acc, mounts = accelerometer_accelerations(mech, exp, motion, g, iterations=0)
+    assert mounts == tuple(sorted(exp.mounts, key=lambda m: ("upper_arm", "forearm").index(m.name)))
+    err = _rel_rms(acc.a, exp.truth.a)
+    assert err < 2e-3, err                               # the linearised rate model's second order only
+    assert err < 0.5 * _rel_rms(motion.a, exp.truth.a)   # better than the differentiated rates
+    assert acc.source == "gyro+rates+acc" and acc.fit_rms["accelerometer"] < 1e-3
+
+
+def test_mounting_fit_recovers_a_wrong_offset_and_rotation(record):
+    exp, mech, g, motion = record
+    true = {m.name: m for m in exp.mounts}
+    wrong = tuple(ImuMount(m.name, m.segment, np.asarray(m.offset) + ([0.0, 0.012, -0.008] if m.name == "forearm"
+                                                                      else [0.01, 0.0, 0.0]),
+                           (Rotation.from_rotvec(m.rotation) * Rotation.from_rotvec(np.radians([0.6, 0.0, 0.4])))
+                           .as_rotvec()) for m in exp.mounts)
+    bad, _ = accelerometer_accelerations(mech, replace(exp, mounts=wrong), motion, g, iterations=0)
+    fixed, mounts = accelerometer_accelerations(mech, replace(exp, mounts=wrong), motion, g, iterations=2)
+    got = {m.name: m for m in mounts}
+    # the upper arm's offset along the segment (x) is seen by its swing: 10 mm off -> within 2 mm;
+    # components along the segments' axes of rotation are not, and on 12 s of record the
+    # forearm's 14 mm shrinks less (5-7 mm per axis): the accelerations are what must improve
+    assert abs(got["upper_arm"].offset[0] - true["upper_arm"].offset[0]) < 0.002
+    # 5.2 % -> 1.3 % RMS acceleration error, accelerometer residual 1.7e-3 -> 3.2e-4 m/s^2
+    assert _rel_rms(fixed.a, exp.truth.a) < 0.35 * _rel_rms(bad.a, exp.truth.a)
+    assert fixed.fit_rms["accelerometer"] < 0.3 * bad.fit_rms["accelerometer"]
+
+
+def test_gyro_motion_takes_its_accelerations_from_the_accelerometers_when_asked(record):
+    exp, mech, g, motion = record
+    acc = gyro_motion(mech, exp, accelerations="accelerometers", gravity=g)
+    assert acc.source.endswith("+acc")
+    assert np.allclose(acc.q, motion.q) and np.allclose(acc.v, motion.v)
+    with pytest.raises(Exception, match="accelerations must be one of"):
+        gyro_motion(mech, exp, accelerations="magic")

@@ -216,3 +216,73 @@ def test_geometry_uncertainty_covers_a_moved_shoulder(tmp_path):
         main(["identify", str(h5), "--law", "lvi-bias", "-o", str(tmp_path / "x.json"), "--geometry-uncertainty", "0.02"])
     assert exc.value.code == 2
     assert not (tmp_path / "x.json").exists()
+
+
+def test_combinations_with_the_chain_error():
+    """The chain bootstrap's error of a combination is the RMS over the draws of the factor
+    errors projected on its direction (prior units), times the t-scale; the total is the larger
+    of it and the posterior; a combination is determined only when s >= 1 and the total is at
+    most the prior's / sqrt(2); an imported record without the bootstrap determines none."""
+    nb, frac = len(BODY_QUANTITIES), 0.1
+    r = np.random.default_rng(3)
+    V = np.linalg.qr(r.normal(size=(nb, nb)))[0]
+    Wf = np.outer(r.normal(size=40), V[:, 0]) * 2.0 + np.outer(r.normal(size=40), V[:, 1]) * 0.5
+    Wf += np.outer(r.normal(size=40), V[:, 2]) * 0.05
+    c = inertial_combinations(Wf, frac, BODY_QUANTITIES, np.zeros(nb))
+    assert c.chain == "none" and c.determined.sum() == 2                 # s of about 12 and 3
+    # draws: 0.3 prior sd along the first direction, 2 along the second
+    d = c.directions
+    errors = np.array([frac * (0.3 * d[0] + 2.0 * d[1] * (-1) ** b) for b in range(4)])
+    m = c.with_chain(errors, 1.25)
+    assert m.chain == "measured"
+    assert np.allclose(m.chain_stderr[:2], [0.3 * 1.25, 2.0 * 1.25]) and np.allclose(m.chain_stderr[2:], 0, atol=1e-12)
+    assert np.allclose(m.chain_bias[:2], [0.3, 0.0], atol=1e-12)
+    assert np.allclose(m.total_stderr, np.maximum(c.stderr, m.chain_stderr))
+    assert m.determined.tolist() == [True] + [False] * (nb - 1)           # the second's chain error exceeds the prior
+    assert m.to_dict()["combinations"][1]["stderr"] == m.chain_stderr[1]
+    u = c.chain_unmeasured()
+    assert not u.determined.any() and u.to_dict()["chain"] == "unmeasured"
+
+
+def test_imported_record_calls_determined_only_what_it_covers(tmp_path):
+    """An imported record (export-measured, realistic sensors) of a body the estimator does not
+    have (forearm 8 % heavier, upper-arm centre of mass 6 % nearer the shoulder): the fit's
+    posterior alone calls combinations determined that its intervals miss by many standard
+    errors (the gyro motion's and the seat acceleration's few-% errors are in the regressor;
+    main: -66 +- 3 % against a truth of +2 %). With the chain bootstrap's error each
+    combination's interval covers the truth and only those are called determined; without
+    the bootstrap none is."""
+    text = short("table6", duration=5.0).text.replace("duration = 30.0", "duration = 5.0")
+    scen = tmp_path / "s.toml"
+    scen.write_text(text + "\n[model_error]\nforearm = { mass = 1.08 }\nupper_arm = { com = 0.94 }\n")
+    h5, rig, imported = tmp_path / "e.h5", tmp_path / "set", tmp_path / "m.h5"
+    assert main(["simulate", str(scen), "-o", str(h5)]) == 0
+    assert main(["export-measured", str(h5), "-o", str(rig), "--seed", "1"]) == 0
+    assert main(["import", str(rig / "metadata.toml"), "-o", str(imported)]) == 0
+    f_true = np.array([{("forearm", "mass"): 1.08, ("upper_arm", "com"): 0.94}.get(k, 1.0) for k in BODY_QUANTITIES])
+    runs = {}
+    for b in (0, 3):
+        out = tmp_path / f"r{b}.json"
+        assert main(["identify", str(imported), "--law", "lvi-bias", "--inertia", "estimate", "--noise-draws", "0",
+                     "--no-alignment-uncertainty", "--bootstrap", str(b), "-o", str(out)]) == 0
+        runs[b] = json.loads(out.read_text())["inertia"]
+    names = runs[3]["quantities"]
+    prior = np.array([runs[3]["prior"]["stderr"][n] for n in names])
+
+    def rows(inert):
+        for c in inert["combinations"]:
+            v = np.array([c["loadings"][n] for n in names])
+            yield c, float(v @ ((f_true - 1) / prior))
+
+    # the defect: combinations the fit determines (s >= 1) missed by its posterior intervals
+    missed = [abs(c["value"] - t) / c["posterior_stderr"] for c, t in rows(runs[3]) if c["singular_value"] >= 1]
+    assert len(missed) >= 2 and max(missed) > 5.0, missed
+    # with the chain's error: every interval covers, and so every one called determined
+    for c, t in rows(runs[3]):
+        se = c.get("stderr", c["posterior_stderr"])
+        assert abs(c["value"] - t) <= 1.96 * se, (c["value"], t, se)
+        assert se >= c["posterior_stderr"] - 1e-12
+        assert not c["determined"] or se <= 1 / np.sqrt(2) + 1e-12
+    assert runs[3]["chain"] == "measured"
+    # without the chain bootstrap an imported record determines none
+    assert runs[0]["chain"] == "unmeasured" and not any(c["determined"] for c in runs[0]["combinations"])

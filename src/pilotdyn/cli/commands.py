@@ -660,6 +660,12 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
         from ..estimation.uncertainty import DOMINATED
 
         result = with_chain(result, boot, DOMINATED)
+    elif result.inertia is not None and exp.source == "xsens":
+        # an imported record's reconstruction error dominates the inertial combinations and only
+        # the chain bootstrap measures it (estimation/inertia.py): without it none is determined
+        from dataclasses import replace
+
+        result = replace(result, inertia=result.inertia.chain_unmeasured())
     if inertia is not None:
         sections = {"body_uncertainty": {
             "fraction": float(inertia[0]), "collective": float(inertia[-1]),

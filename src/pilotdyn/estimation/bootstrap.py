@@ -80,6 +80,9 @@ class Bootstrap:
     clock_stderr : ndarray of shape (B,)
         s, the import's standard error of it.
     seeds : tuple of int
+    factor_estimates : ndarray of shape (B, n_b), optional
+        With ``--inertia estimate``: the inertial factors identified from each draw (the draws
+        simulate the record's nominal body, factors 1).
     """
 
     truth: np.ndarray
@@ -89,6 +92,7 @@ class Bootstrap:
     clock_errors: np.ndarray
     clock_stderr: np.ndarray
     seeds: tuple
+    factor_estimates: np.ndarray | None = None
 
     @property
     def draws(self) -> int:
@@ -98,6 +102,16 @@ class Bootstrap:
     def _scale(draws: int) -> float:
         """``t_{0.975, B} / 1.96``: a standard deviation estimated from ``B`` draws."""
         return float(student_t.ppf(0.975, max(draws, 1)) / 1.959964)
+
+    @property
+    def stderr_scale(self) -> float:
+        """``t_{0.975, B} / 1.96`` for this bootstrap's ``B``."""
+        return self._scale(self.draws)
+
+    @property
+    def factor_errors(self) -> np.ndarray | None:
+        """Shape (B, n_b): the draws' inertial factors less the simulated body's (1), or None."""
+        return None if self.factor_estimates is None else self.factor_estimates - 1.0
 
     @property
     def bias(self) -> np.ndarray:
@@ -135,7 +149,11 @@ class Bootstrap:
                               for lab, t, b, s in zip(IMPEDANCE_LABELS, self.impedance_truth,
                                                       self.impedance_bias, self.impedance_stderr)],
                 "clock_offset": {"errors_s": self.clock_errors.tolist(),
-                                 "stderr_s": self.clock_stderr.tolist()}}
+                                 "stderr_s": self.clock_stderr.tolist()},
+                **({} if self.factor_estimates is None else {"inertia_factors": {
+                    "simulated": 1.0, "estimates": self.factor_estimates.tolist(),
+                    "bias": np.mean(self.factor_errors, axis=0).tolist(),
+                    "stderr": (np.sqrt(np.mean(self.factor_errors**2, axis=0)) * self.stderr_scale).tolist()}})}
 
 
 def physical_law(law, covariance: np.ndarray, mechanism=None, gravity=None, impedance=None):
@@ -328,7 +346,7 @@ def chain_bootstrap(experiment, result, route, gravity, draws: int = BOOTSTRAP_D
     Kt, Rt, _ = impedance_of_law(mech, sim.truth.law, gravity)
     kc, rc = collective_impedance(Kt, Rt)
     imp_truth = np.array([Kt[0, 0], Kt[0, 1], Kt[1, 1], Rt[0, 0], Rt[0, 1], Rt[1, 1], kc, rc])
-    est, imp_est, clock_err, clock_se, seeds = [], [], [], [], []
+    est, imp_est, clock_err, clock_se, seeds, factors = [], [], [], [], [], []
     with (progress_bar(draws, progress, desc="chain bootstrap", unit="draw") as bar,
           tempfile.TemporaryDirectory(prefix="pilotdyn-bootstrap-") as tmp):
         for b in range(draws):
@@ -337,7 +355,10 @@ def chain_bootstrap(experiment, result, route, gravity, draws: int = BOOTSTRAP_D
             exp_b, report = import_with_report(exported.metadata)
             mech_b = parse_body_model(exp_b.scenario, "the draw's scenario").build_mechanism()
             motion = route_motion(mech_b, exp_b, route, gravity, overrides, progress=False)
-            est.append(METHODS[route.method](mech_b, motion, law.kind, gravity, inertia=inertia).law.values)
+            fit = METHODS[route.method](mech_b, motion, law.kind, gravity, inertia=inertia)
+            est.append(fit.law.values)
+            if fit.inertia is not None:
+                factors.append(fit.inertia.factors)
             imp_est.append(_impedance_vector(identify_impedance(mech_b, motion)))
             clock = report.clock or {}
             clock_err.append(float(clock.get("applied", 0.0)) - exported.truth["clock_offset"])
@@ -346,7 +367,8 @@ def chain_bootstrap(experiment, result, route, gravity, draws: int = BOOTSTRAP_D
             bar.update(1)
     return Bootstrap(truth=truth, estimates=np.array(est, dtype=float), impedance_truth=imp_truth,
                      impedance_estimates=np.array(imp_est, dtype=float), clock_errors=np.array(clock_err),
-                     clock_stderr=np.array(clock_se), seeds=tuple(seeds))
+                     clock_stderr=np.array(clock_se), seeds=tuple(seeds),
+                     factor_estimates=np.array(factors, dtype=float) if factors else None)
 
 
 def with_chain(result, boot: Bootstrap, dominated: float = 0.5):
@@ -356,7 +378,10 @@ def with_chain(result, boot: Bootstrap, dominated: float = 0.5):
     ``stderr_chain = sqrt(max(stderr_boot^2 - stderr^2, 0))``, so that the total is at least
     the bootstrap's (``Identification.with_propagated``: flag ``chain_dominated`` above
     ``dominated`` of the variance). A parameter whose bootstrap bias exceeds its standard error
-    without the chain's part is flagged ``chain_biased``.
+    without the chain's part is flagged ``chain_biased``. With the inertial factors estimated
+    (and measured by the draws), their and their combinations' standard errors are at least
+    the draws' error too (:meth:`pilotdyn.estimation.inertia.InertiaEstimate.with_chain`),
+    which decides which combinations are called determined.
 
     Parameters
     ----------
@@ -374,7 +399,10 @@ def with_chain(result, boot: Bootstrap, dominated: float = 0.5):
     out = result.with_propagated("chain", part, dominated)
     flags = tuple(tuple(f) + (("chain_biased",) if abs(b) > s else ())
                   for f, b, s in zip(out.flags, boot.bias, before))
-    return replace(out, flags=flags)
+    inertia = out.inertia
+    if inertia is not None and boot.factor_errors is not None:
+        inertia = inertia.with_chain(boot.factor_errors, boot.stderr_scale)
+    return replace(out, flags=flags, inertia=inertia)
 
 
 def impedance_with_chain(entry: dict, boot: Bootstrap) -> dict:

@@ -25,12 +25,24 @@ What a record determines (:func:`inertial_combinations`): the prior-scaled regre
 factors, ``W_f = (I - P_law) L J_f FRACTION`` (whitened data rows, the law's columns projected
 out), has singular values ``s_k`` and right singular vectors ``v_k``: the combination
 ``v_kᵀ (f - 1)`` has posterior standard deviation ``FRACTION / sqrt(1 + s_k²)``; ``s_k > 1``
-means the record determines it better than the prior (``determined``).
+means the record determines it better than the prior.
+
+That posterior sees the power balance's residual as white noise; it does not see the motion
+reconstruction's error, which enters the regressor itself (an errors-in-variables problem:
+the reconstructed ``q``, ``q̇``, ``q̈`` and the seat acceleration are in ``Y``). On an imported
+record that error dominates: a few per cent on the gyro motion's accelerations, or on the
+seat acceleration alone, move a combination by tens of per cent while its posterior standard
+deviation is a few (docs/model-error.md). So a combination's standard error is at least the
+chain bootstrap's error of it (:meth:`InertialCombinations.with_chain`, from
+:func:`pilotdyn.estimation.bootstrap.chain_bootstrap`), and it is called ``determined`` when
+``s_k >= DETERMINED`` and that total standard deviation is at most the prior's over
+``sqrt(1 + DETERMINED²)``; on an imported record whose chain was not measured (``--bootstrap
+0``, :meth:`InertialCombinations.chain_unmeasured`) none is.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pinocchio as pin
@@ -39,7 +51,7 @@ from ..model.dynamics import gravity_workspace
 from ..model.mechanism import Mechanism
 from .body_uncertainty import BODY_QUANTITIES, perturbed_mechanism
 
-__all__ = ["prior_stderr", "impedance_with_body_uncertainty", "INERTIA_MODES", "DETERMINED", "FACTOR_STEP", "InertialCombinations", "InertiaEstimate",
+__all__ = ["CHAIN_STATES", "prior_stderr", "impedance_with_body_uncertainty", "INERTIA_MODES", "DETERMINED", "FACTOR_STEP", "InertialCombinations", "InertiaEstimate",
            "inertial_parameters", "factor_jacobian", "power_inertia_regressor", "reduced_inertia_regressor",
            "inertial_combinations", "map_fit", "inverse_gram"]
 
@@ -48,6 +60,11 @@ INERTIA_MODES = ("nominal", "estimate")
 #: singular value of the prior-scaled regressor from which a combination is called determined
 #: (the record's information on it equals the prior's: posterior sd = prior sd / sqrt(2))
 DETERMINED = 1.0
+#: what is known of the reconstruction chain's error in the combinations: ``none`` (no chain
+#: measured: a simulated record, whose reconstruction the posterior is taken to describe),
+#: ``measured`` (the chain bootstrap's error included), ``unmeasured`` (an imported record
+#: without the chain bootstrap: no combination is called determined)
+CHAIN_STATES = ("none", "measured", "unmeasured")
 #: relative step of the central differences in the factors (pi is quadratic in each factor)
 FACTOR_STEP = 0.05
 #: Gauss-Newton iterations of the MAP fit (pi(f) is quadratic: two are converged to 1e-4)
@@ -217,7 +234,15 @@ class InertialCombinations:
         ``c_k`` at the estimate, in prior standard deviations.
     stderr : ndarray of shape (n_b,)
         Posterior standard deviation of each ``c_k``, ``1 / sqrt(1 + s_k²)`` prior standard
-        deviations (the prior's is 1).
+        deviations (the prior's is 1): the fit's, the reconstruction chain's error not in it.
+    chain : str
+        One of :data:`CHAIN_STATES`.
+    chain_stderr : ndarray of shape (n_b,), optional
+        With ``chain = "measured"``: the chain bootstrap's error of each ``c_k`` (root mean
+        square over its draws, bias and spread together, times ``t_{0.975,B} / 1.96``), prior
+        standard deviations.
+    chain_bias : ndarray of shape (n_b,), optional
+        With ``chain = "measured"``: the mean of the draws' errors, prior standard deviations.
     """
 
     quantities: tuple
@@ -226,11 +251,49 @@ class InertialCombinations:
     directions: np.ndarray
     values: np.ndarray
     stderr: np.ndarray
+    chain: str = "none"
+    chain_stderr: np.ndarray | None = None
+    chain_bias: np.ndarray | None = None
+
+    @property
+    def total_stderr(self) -> np.ndarray:
+        """Shape (n_b,): the standard error of each ``c_k``, at least the chain bootstrap's
+        (``max(stderr, chain_stderr)``, as the law's total), prior standard deviations."""
+        return self.stderr if self.chain_stderr is None else np.maximum(self.stderr, self.chain_stderr)
 
     @property
     def determined(self) -> np.ndarray:
-        """Boolean (n_b,): ``s_k >= DETERMINED``."""
-        return self.singular_values >= DETERMINED
+        """Boolean (n_b,): ``s_k >= DETERMINED`` and the total standard error at most
+        ``1 / sqrt(1 + DETERMINED²)`` prior standard deviations (the same bound when no chain
+        error is included); none when the chain of an imported record was not measured."""
+        if self.chain == "unmeasured":
+            return np.zeros(self.singular_values.shape, dtype=bool)
+        return (self.singular_values >= DETERMINED) & (self.total_stderr <= 1.0 / np.sqrt(1.0 + DETERMINED**2)
+                                                       + 1e-12)
+
+    def with_chain(self, factor_errors: np.ndarray, scale: float) -> "InertialCombinations":
+        """These combinations with the chain bootstrap's error of each.
+
+        Parameters
+        ----------
+        factor_errors : ndarray of shape (B, n_b)
+            Per bootstrap draw, the estimated factors less the simulated body's (relative).
+        scale : float
+            ``t_{0.975,B} / 1.96`` (:attr:`pilotdyn.estimation.bootstrap.Bootstrap.stderr_scale`).
+
+        Returns
+        -------
+        InertialCombinations
+            ``chain = "measured"``, ``chain_stderr`` and ``chain_bias`` along this record's
+            directions.
+        """
+        c = (np.asarray(factor_errors, dtype=float) / self.prior) @ self.directions.T     # (B, n_b)
+        stderr, bias = _chain_error(c, scale)
+        return replace(self, chain="measured", chain_stderr=stderr, chain_bias=bias)
+
+    def chain_unmeasured(self) -> "InertialCombinations":
+        """These combinations on an imported record whose chain was not measured: none determined."""
+        return replace(self, chain="unmeasured", chain_stderr=None, chain_bias=None)
 
     @property
     def isotropic(self) -> float | None:
@@ -246,17 +309,31 @@ class InertialCombinations:
 
     def to_dict(self) -> dict:
         """Plain types for RESULT.json's ``inertia.combinations``."""
+        det = self.determined
+        total = self.total_stderr
+        combos = []
+        for k, s in enumerate(self.singular_values):
+            c = {"singular_value": float(s), "determined": bool(det[k]),
+                 "loadings": {f"{b}.{q}": float(x) for (b, q), x in zip(self.quantities, self.directions[k])},
+                 "value": float(self.values[k]), "posterior_stderr": float(self.stderr[k]),
+                 "stderr": float(total[k]), "prior_stderr": 1.0}
+            if self.chain_stderr is not None:
+                c.update({"stderr_chain": float(self.chain_stderr[k]), "chain_bias": float(self.chain_bias[k]),
+                          "bias_corrected": float(self.values[k] - self.chain_bias[k])})
+            combos.append(c)
         return {"determined_from": DETERMINED, "quantities": [f"{b}.{q}" for b, q in self.quantities],
                 "units": "prior standard deviations of the factors (u_i = (f_i - 1) / prior_i)",
-                "combinations": [
-                    {"singular_value": float(s), "determined": bool(s >= DETERMINED),
-                     "loadings": {f"{b}.{q}": float(x) for (b, q), x in zip(self.quantities, self.directions[k])},
-                     "value": float(self.values[k]), "posterior_stderr": float(self.stderr[k]), "prior_stderr": 1.0}
-                    for k, s in enumerate(self.singular_values)]}
+                "determined_when": f"singular value >= {DETERMINED:g} and stderr <= "
+                                   f"{1 / np.sqrt(1 + DETERMINED**2):.4g} (stderr: the posterior's, at least the "
+                                   f"chain bootstrap's when measured)",
+                "chain": self.chain, "chain_note": _CHAIN_NOTES[self.chain],
+                "combinations": combos}
 
     def summary(self, indent: str = "  ") -> str:
         """Lines for the screen: how many combinations are determined and which."""
-        n = int(self.determined.sum())
+        det = self.determined
+        total = self.total_stderr
+        n = int(det.sum())
         iso = self.isotropic
         prior = f"{100 * iso:g} % on each of {len(self.quantities)} factors" if iso is not None else \
             ", ".join(f"{100 * x:g} %" for x in self.prior)
@@ -264,13 +341,33 @@ class InertialCombinations:
         k_unit = 100 * iso if iso is not None else 1.0
         lines = [f"{indent}inertial corrections (prior {prior}): {n} combination{'s' if n != 1 else ''} of the "
                  f"factors determined by the record(s) (singular value of the prior-scaled regressor >= "
-                 f"{DETERMINED:g}); value ± posterior stderr ({'relative, ' if iso is not None else ''}prior "
+                 f"{DETERMINED:g} and stderr <= prior / sqrt(2)); value ± "
+                 f"{'posterior stderr' if self.chain_stderr is None else 'stderr (posterior, at least the chain bootstrap error)'}"
+                 f" ({'relative, ' if iso is not None else ''}prior "
                  f"{'10 %' if iso == 0.1 else '1 sd' if iso is None else f'{100 * iso:g} %'})"]
+        if self.chain != "none":
+            lines.append(f"{indent}  {_CHAIN_NOTES[self.chain]}")
         for k, s in enumerate(self.singular_values):
-            tag = "determined" if s >= DETERMINED else "prior     "
-            lines.append(f"{indent}  s = {s:9.3g} {tag} {k_unit * self.values[k]:+7.2f} ± {k_unit * self.stderr[k]:5.2f} "
+            tag = "determined" if det[k] else "prior     " if s < DETERMINED else "chain     "
+            lines.append(f"{indent}  s = {s:9.3g} {tag} {k_unit * self.values[k]:+7.2f} ± {k_unit * total[k]:5.2f} "
                          f"{unit}  {self.label(k)}")
         return "\n".join(lines)
+
+
+def _chain_error(errors: np.ndarray, scale: float):
+    """``(rms · scale, mean)`` over the draws (axis 0) of the bootstrap's errors, as
+    :attr:`pilotdyn.estimation.bootstrap.Bootstrap.stderr` and ``bias`` take them."""
+    return np.sqrt(np.mean(errors**2, axis=0)) * float(scale), np.mean(errors, axis=0)
+
+
+_CHAIN_NOTES = {
+    "none": "the posterior of the fit (the motion taken as exact)",
+    "measured": "each stderr at least the chain bootstrap's error of the combination (the motion "
+                "reconstruction's error, which the posterior does not see); 'chain': s >= 1 but the chain's error "
+                "exceeds prior / sqrt(2)",
+    "unmeasured": "imported record without the chain bootstrap (--bootstrap 0): the reconstruction's error, "
+                  "which dominates the combinations, is not measured, so none is called determined",
+}
 
 
 def inertial_combinations(Wf: np.ndarray, prior, quantities, delta: np.ndarray) -> InertialCombinations:
@@ -318,6 +415,10 @@ class InertiaEstimate:
     combinations : InertialCombinations
     iterations : int
         Gauss-Newton iterations made.
+    chain_stderr : ndarray of shape (n_b,), optional
+        The chain bootstrap's error of each factor (:meth:`with_chain`), relative.
+    chain_bias : ndarray of shape (n_b,), optional
+        The mean of the draws' errors of each factor, relative.
     """
 
     quantities: tuple
@@ -326,17 +427,52 @@ class InertiaEstimate:
     prior: np.ndarray
     combinations: InertialCombinations
     iterations: int
+    chain_stderr: np.ndarray | None = None
+    chain_bias: np.ndarray | None = None
+
+    @property
+    def total_stderr(self) -> np.ndarray:
+        """Shape (n_b,): each factor's standard error, at least the chain bootstrap's."""
+        return self.stderr if self.chain_stderr is None else np.maximum(self.stderr, self.chain_stderr)
+
+    def with_chain(self, factor_errors: np.ndarray, scale: float) -> "InertiaEstimate":
+        """This estimate with the chain bootstrap's errors of the factors and of the combinations.
+
+        Parameters
+        ----------
+        factor_errors : ndarray of shape (B, n_b)
+            Per bootstrap draw, the estimated factors less the simulated body's (relative).
+        scale : float
+            ``t_{0.975,B} / 1.96``.
+
+        Returns
+        -------
+        InertiaEstimate
+        """
+        e = np.asarray(factor_errors, dtype=float)
+        stderr, bias = _chain_error(e, scale)
+        return replace(self, chain_stderr=stderr, chain_bias=bias, combinations=self.combinations.with_chain(e, scale))
+
+    def chain_unmeasured(self) -> "InertiaEstimate":
+        """This estimate on an imported record whose chain was not measured (none determined)."""
+        return replace(self, chain_stderr=None, chain_bias=None, combinations=self.combinations.chain_unmeasured())
 
     def to_dict(self) -> dict:
         """RESULT.json's ``inertia``."""
+        total = self.total_stderr
+        factors = {}
+        for i, (b, q) in enumerate(self.quantities):
+            entry = {"value": float(self.factors[i]), "stderr": float(total[i]),
+                     "posterior_stderr": float(self.stderr[i])}
+            if self.chain_stderr is not None:
+                entry.update({"stderr_chain": float(self.chain_stderr[i]), "chain_bias": float(self.chain_bias[i])})
+            factors[f"{b}.{q}"] = entry
         return {"mode": "estimate",
                 "prior": {"distribution": "normal, independent", "mean": 1.0,
                           "stderr": {f"{b}.{q}": float(x) for (b, q), x in zip(self.quantities, self.prior)}},
                 "method": "maximum a posteriori (Gauss-Newton on the law and the factors, Gaussian prior "
                           "from --body-uncertainty); the law's stderr is its marginal posterior one",
-                "factors": {f"{b}.{q}": {"value": float(x), "stderr": float(e)}
-                            for (b, q), x, e in zip(self.quantities, self.factors, self.stderr)},
-                "iterations": self.iterations, **self.combinations.to_dict()}
+                "factors": factors, "iterations": self.iterations, **self.combinations.to_dict()}
 
 
 def map_fit(residual, n_law: int, fraction: float, quantities=BODY_QUANTITIES, iterations: int = ITERATIONS,

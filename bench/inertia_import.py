@@ -127,6 +127,22 @@ def diagnose(h5, m5, ftrue):
         det = c.singular_values >= 1.0
         print(f"    {name:24s} {int(det.sum())} with s >= 1, |error|/posterior stderr " +
               " ".join(f"{x:.1f}" for x in z[det]))
+    # the gyro motion with its accelerations from the accelerometers (smoother's option)
+    from pilotdyn.estimation.smoother import gyro_motion
+
+    am = gyro_motion(mech, exp, accelerations="accelerometers", gravity=g)
+    acc = {"q": am.q[ok], "v": am.v[ok], "a": am.a[ok], "sa": am.seat_acceleration[ok]}
+    d = acc["a"] - truth["a"]
+    print("    a from the accelerometers: " + " ".join(
+        f"{x:.3f}" for x in np.sqrt(np.mean(d**2, 0)) / np.sqrt(np.mean(truth["a"]**2, 0))))
+    for name, src in (("accelerometer a only", {"a": acc}), ("gyro, accelerometer a", {k: acc for k in acc})):
+        parts = {k: src.get(k, truth)[k] for k in truth}
+        m = replace(gm, time=gm.time[ok], q=parts["q"], v=parts["v"], a=parts["a"], seat_acceleration=parts["sa"])
+        c = identify_power_balance(mech, m, "lvi-bias", g, preload="equilibrium", inertia=prior).inertia.combinations
+        z = np.abs(c.values - c.directions @ ((ftrue - 1) / prior)) / c.stderr
+        det = c.singular_values >= 1.0
+        print(f"    {name:24s} {int(det.sum())} with s >= 1, |error|/posterior stderr " +
+              " ".join(f"{x:.1f}" for x in z[det]))
 
 
 def coverage(rows, key, det):

@@ -18,6 +18,12 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   simulation's own (any combination, ``--swaps``): which stage's error the impedance carries;
 * ``shift``: the seat acceleration moved by ±0.1, ±0.2 ms against the motion (spline): the
   timing sensitivity of each entry;
+* ``accelerometers``: the gyro motion with its accelerations from the accelerometers
+  (``estimation.smoother.accelerometer_accelerations``) instead of the differentiated rates, on
+  records imported with the true clock offset: with the true mountings (from truth.json), the
+  true mountings moved by a small offset or rotation of random direction (the accuracy a
+  mounting calibration would need), and the import's own mountings with and without the
+  in-record mounting fit;
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
   errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
@@ -211,6 +217,44 @@ def shift(b: Bench, names, seeds):
             print(_row(f"{fam}: {1e3 * d:+.1f} ms", e), flush=True)
 
 
+def accelerometers(b: Bench, names, seeds):
+    from scipy.spatial.transform import Rotation
+
+    from pilotdyn.estimation.smoother import accelerometer_accelerations
+    from pilotdyn.model.sensors import ImuMount
+
+    def unit(rng):
+        u = rng.standard_normal(3)
+        return u / np.linalg.norm(u)
+
+    offsets_mm, rotations_deg = (0.25, 0.5, 1.0, 2.0), (0.05, 0.1, 0.3)
+    print(_header("true clock; accelerations from (mean ± SD over seeds)"))
+    for fam in names:
+        rows = {}
+        for s in seeds:
+            mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True, mounting=True))
+            rng = np.random.default_rng(1000 + s)
+
+            def acc(mounts=None, iterations=0):
+                e = exp if mounts is None else replace(exp, mounts=mounts)
+                return b.error(mech, accelerometer_accelerations(mech, e, motion, b.gravity, iterations=iterations)[0])
+            rows.setdefault("the gyroscopes (the plain route)", []).append(b.error(mech, motion))
+            rows.setdefault("the accelerometers, true mounting", []).append(acc())
+            for mm in offsets_mm:
+                moved = tuple(ImuMount(m.name, m.segment, np.asarray(m.offset) + 1e-3 * mm * unit(rng), m.rotation)
+                              for m in exp.mounts)
+                rows.setdefault(f"the accelerometers, true mounting, offset {mm:g} mm off", []).append(acc(moved))
+            for deg in rotations_deg:
+                moved = tuple(ImuMount(m.name, m.segment, m.offset, (Rotation.from_rotvec(m.rotation) * Rotation.from_rotvec(
+                    np.radians(deg) * unit(rng))).as_rotvec()) for m in exp.mounts)
+                rows.setdefault(f"the accelerometers, true mounting, rotation {deg:g} deg off", []).append(acc(moved))
+            mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True))
+            rows.setdefault("the accelerometers, the import's mounting", []).append(acc())
+            rows.setdefault("the accelerometers, the import's mounting + in-record fit", []).append(acc(iterations=2))
+        for k, e in rows.items():
+            print(_row(f"{fam}: {k}", e), flush=True)
+
+
 def measured(folder: Path):
     """Each entry over the seeds of bench/measured.py's records (RESULT.json of the plain route)."""
     res = sorted(folder.glob("seed*/R-plain.json"), key=lambda p: int(p.parent.name[4:]))
@@ -251,7 +295,7 @@ def measured(folder: Path):
 
 def cli():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("mode", choices=("families", "oracle", "swap", "shift", "measured"))
+    p.add_argument("mode", choices=("families", "oracle", "swap", "shift", "accelerometers", "measured"))
     p.add_argument("folder", nargs="?", help="measured: bench/measured.py's output folder")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--first-seed", type=int, default=0)
@@ -271,6 +315,8 @@ def cli():
         oracle(b, names, seeds)
     elif a.mode == "swap":
         swap(b, names, seeds, a.swaps.split(","))
+    elif a.mode == "accelerometers":
+        accelerometers(b, names, seeds)
     else:
         shift(b, names, seeds)
 

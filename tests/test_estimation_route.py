@@ -59,6 +59,29 @@ def test_explicit_options_override_and_are_recorded(records):
     assert (r.weights, r.epsilon, r.rate_crossover_hz) == ("level", 0.1, 0.1)
 
 
+def test_accelerations_option_of_the_gyro_motion(records, tmp_path):
+    from pilotdyn.errors import PilotdynError
+
+    r = choose_route(records["exact"], "lvi-bias", motion="gyro", accelerations="accelerometers")
+    assert r.accelerations == "accelerometers" and "--accelerations accelerometers" in r.forced
+    assert "accelerations from the accelerometers" in r.text() and "0.25 mm" in r.text()
+    assert r.to_dict()["accelerations"] == "accelerometers"
+    assert choose_route(records["exact"], "lvi-bias", motion="gyro").accelerations == "gyroscopes"
+    with pytest.raises(PilotdynError, match="give --motion gyro"):
+        choose_route(records["exact"], "lvi-bias", accelerations="accelerometers")
+    with pytest.raises(PilotdynError, match="must be one of"):
+        choose_route(records["exact"], "lvi-bias", motion="gyro", accelerations="both")
+    # a record too short for the in-record mounting fit says so
+    from pilotdyn.errors import ExperimentFileError
+    from pilotdyn.estimation.route import route_motion
+    from pilotdyn.io.scenario import parse_scenario
+
+    exp = records["exact"]
+    mech = parse_scenario(exp.scenario).model.build_mechanism()
+    with pytest.raises(ExperimentFileError, match="too short for the mounting fit"):
+        route_motion(mech, exp, r, np.asarray(exp.truth.gravity, dtype=float))
+
+
 def test_residual_weights_follow_the_residuals(table6_short, records):
     """Each group's weight is the inverse mean square of its first-pass residual; a group
     given explicitly is kept."""

@@ -61,3 +61,14 @@ def test_gyro_motion_takes_its_accelerations_from_the_accelerometers_when_asked(
     assert np.allclose(acc.q, motion.q) and np.allclose(acc.v, motion.v)
     with pytest.raises(Exception, match="accelerations must be one of"):
         gyro_motion(mech, exp, accelerations="magic")
+
+
+def test_the_route_option_carries_the_accelerometers(record):
+    from pilotdyn.estimation.route import choose_route, route_motion
+
+    exp, mech, g, motion = record
+    err = {}
+    for acc in ("gyroscopes", "accelerometers"):
+        m = route_motion(mech, exp, choose_route(exp, "lvi-bias", motion="gyro", accelerations=acc), g)
+        err[acc] = _rel_rms(m.a, exp.truth.a)
+    assert err["accelerometers"] < 0.5 * err["gyroscopes"], err

@@ -247,7 +247,7 @@ def _excitation_band(exp):
 MOTION_ROUTES = ("kinematic", "gyro", "direct", "truth")
 _RECONSTRUCTION_OPTIONS = (("w_position", "--w-position"), ("w_orientation", "--w-orientation"),
                            ("w_collective", "--w-collective"), ("noise_weights", "--noise-weights"),
-                           ("rate_integration", "--rate-integration"))
+                           ("rate_integration", "--rate-integration"), ("accelerations", "--accelerations"))
 
 
 def _motion_file(args):
@@ -270,7 +270,8 @@ def _route(args, exp, law=None, method=None):
     # a MOTION.h5 replaces the route's motion only: the rest of the route is the plain command's
     motion = None if _motion_file(args) else args.motion
     return choose_route(exp, law, excitation_band=band, motion=motion, method=method,
-                        noise_weights=args.noise_weights, rate_crossover_hz=args.rate_integration)
+                        noise_weights=args.noise_weights, rate_crossover_hz=args.rate_integration,
+                        accelerations=getattr(args, "accelerations", None))
 
 
 def _weight_overrides(args) -> dict:

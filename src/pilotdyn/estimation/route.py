@@ -33,7 +33,8 @@ The equilibrium-subspace preload is the simulator's convention (the minimum-norm
 holds the initial posture), not a physiological fact: a pilot's co-contraction adds preloads
 that do no work at the posture and that this treatment sets to zero. The route's text says so
 whenever it is used. Every choice can be forced by an option (``--motion``, ``--method``,
-``--noise-weights``, ``--rate-integration``, ``--w-*``); the route records which were given.
+``--noise-weights``, ``--rate-integration``, ``--accelerations``, ``--w-*``); the route records
+which were given.
 """
 
 from __future__ import annotations
@@ -81,6 +82,12 @@ class Route:
         Why each choice was made, in words.
     forced : tuple of str
         The options that were given explicitly.
+    accelerations : {'gyroscopes', 'accelerometers'}
+        Of the gyro motion: the derivative of the smoothed rates (default), or the arm
+        sensors' accelerometers through the mechanism
+        (:func:`pilotdyn.estimation.smoother.accelerometer_accelerations`, with the in-record
+        mounting fit; worth it only with a mounting known to about 0.25 mm and 0.1 degree,
+        docs/measured.md).
     """
 
     motion: str
@@ -90,6 +97,7 @@ class Route:
     method: str
     reasons: tuple = field(default_factory=tuple)
     forced: tuple = field(default_factory=tuple)
+    accelerations: str = "gyroscopes"
 
     @property
     def label(self) -> str:
@@ -105,6 +113,8 @@ class Route:
             head += f", weights {self.weights}" + (f" (epsilon {self.epsilon:g})" if self.epsilon else "")
             if self.rate_crossover_hz is not None:
                 head += f", rate integration above {self.rate_crossover_hz:g} Hz"
+        if self.motion == "gyro":
+            head += f", accelerations from the {self.accelerations}"
         head += f", method {self.method}"
         if self.forced:
             head += " [given: " + ", ".join(self.forced) + "]"
@@ -114,11 +124,13 @@ class Route:
         """Plain types, for RESULT.json's ``route``."""
         return {"label": self.label, "motion": self.motion, "weights": self.weights,
                 "epsilon": self.epsilon, "rate_crossover_hz": self.rate_crossover_hz,
-                "method": self.method, "reasons": list(self.reasons), "forced": list(self.forced)}
+                "method": self.method, "accelerations": self.accelerations if self.motion == "gyro" else None,
+                "reasons": list(self.reasons), "forced": list(self.forced)}
 
 
 def choose_route(experiment, law: str | None = None, excitation_band=None, motion: str | None = None,
-                 method: str | None = None, noise_weights=None, rate_crossover_hz=None) -> Route:
+                 method: str | None = None, noise_weights=None, rate_crossover_hz=None,
+                 accelerations: str | None = None) -> Route:
     """The route for a record: what its file says, overridden by the options given.
 
     Parameters
@@ -139,6 +151,8 @@ def choose_route(experiment, law: str | None = None, excitation_band=None, motio
         ``--noise-weights``: a level, ``file``, or None to choose.
     rate_crossover_hz : float, optional
         ``--rate-integration``: Hz, or 0 for none; None to choose.
+    accelerations : {'gyroscopes', 'accelerometers'}, optional
+        ``--accelerations``, for the gyro motion only; default ``gyroscopes``.
 
     Returns
     -------
@@ -147,7 +161,8 @@ def choose_route(experiment, law: str | None = None, excitation_band=None, motio
     Raises
     ------
     PilotdynError
-        If ``--noise-weights file`` is asked of a file that records no noise.
+        If ``--noise-weights file`` is asked of a file that records no noise, or
+        ``--accelerations`` of another motion than ``gyro``.
     """
     from ..simulation.noise import resolve_noise_level
 
@@ -235,8 +250,24 @@ def choose_route(experiment, law: str | None = None, excitation_band=None, motio
                                              if not simulated else
                                              "; with a free preload any noise gives stiffness errors of "
                                              "thousands of %"))
+    # accelerations of the gyro motion
+    acc = "gyroscopes"
+    if accelerations is not None:
+        from .smoother import ACCELERATIONS
+
+        if accelerations not in ACCELERATIONS:
+            raise PilotdynError(f"--accelerations must be one of {', '.join(ACCELERATIONS)}, got {accelerations!r}")
+        if motion_ != "gyro":
+            raise PilotdynError(f"--accelerations sets the gyro motion's accelerations; the route's motion is "
+                                f"{motion_} (give --motion gyro)")
+        acc = accelerations
+        forced.append(f"--accelerations {accelerations}")
+        if accelerations == "accelerometers":
+            reasons.append("accelerations from the arm sensors' accelerometers through the mechanism, after an "
+                           "in-record fit of each sensor's mounting: better than the differentiated gyroscopes "
+                           "only with a mounting known to about 0.25 mm and 0.1 deg (docs/measured.md)")
     return Route(motion=motion_, weights=weights, epsilon=level, rate_crossover_hz=crossover, method=method_,
-                 reasons=tuple(reasons), forced=tuple(forced))
+                 reasons=tuple(reasons), forced=tuple(forced), accelerations=acc)
 
 
 def route_motion(mechanism, experiment, route: Route, gravity, overrides: dict | None = None,
@@ -278,7 +309,7 @@ def route_motion(mechanism, experiment, route: Route, gravity, overrides: dict |
     if route.motion == "gyro":
         from .smoother import gyro_motion
 
-        return gyro_motion(mechanism, experiment)
+        return gyro_motion(mechanism, experiment, accelerations=route.accelerations, gravity=gravity)
     overrides = dict(overrides or {})
     if experiment.source == "xsens":
         overrides.setdefault("position", IMPORTED_POSITION_WEIGHT)

@@ -71,15 +71,21 @@ def test_accelerations_option_of_the_gyro_motion(records, tmp_path):
         choose_route(records["exact"], "lvi-bias", accelerations="accelerometers")
     with pytest.raises(PilotdynError, match="must be one of"):
         choose_route(records["exact"], "lvi-bias", motion="gyro", accelerations="both")
-    # a record too short for the in-record mounting fit says so
+    # the mounting is fitted in the record when the import estimated it; a record too short for
+    # that says so
     from pilotdyn.errors import ExperimentFileError
     from pilotdyn.estimation.route import route_motion
     from pilotdyn.io.scenario import parse_scenario
 
     exp = records["exact"]
     mech = parse_scenario(exp.scenario).model.build_mechanism()
+    g = np.asarray(exp.truth.gravity, dtype=float)
+    assert route_motion(mech, exp, r, g).source.endswith("+acc")       # a simulated file's mounting: no fit
+    imported = replace(exp, alignment={"mounting_deg": {"upper_arm": 0.7, "forearm": 0.7}})
+    assert "after an in-record fit" in choose_route(imported, "lvi-bias", motion="gyro",
+                                                    accelerations="accelerometers").text()
     with pytest.raises(ExperimentFileError, match="too short for the mounting fit"):
-        route_motion(mech, exp, r, np.asarray(exp.truth.gravity, dtype=float))
+        route_motion(mech, imported, r, g)
 
 
 def test_residual_weights_follow_the_residuals(table6_short, records):

@@ -150,9 +150,10 @@ def _add_motion_options(p):
                         "and noisy arm poses)")
     p.add_argument("--accelerations", choices=("gyroscopes", "accelerometers"), default=None,
                    help="of the gyro motion: gyroscopes = the derivative of the smoothed rates (the default), "
-                        "accelerometers = the arm sensors' accelerometers through the mechanism after an in-record "
-                        "fit of each sensor's mounting; five times less off-diagonal scatter with a mounting known "
-                        "to about 0.25 mm and 0.1 deg, worse with the import's (docs/measured.md)")
+                        "accelerometers = the arm sensors' accelerometers through the mechanism (after an in-record "
+                        "fit of each sensor's mounting when the import estimated it; the metadata's mounting as it is "
+                        "otherwise); five times less off-diagonal scatter with a mounting known to about 0.25 mm "
+                        "and 0.1 deg, worse with the import's (docs/measured.md)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -85,9 +85,9 @@ class Route:
     accelerations : {'gyroscopes', 'accelerometers'}
         Of the gyro motion: the derivative of the smoothed rates (default), or the arm
         sensors' accelerometers through the mechanism
-        (:func:`pilotdyn.estimation.smoother.accelerometer_accelerations`, with the in-record
-        mounting fit; worth it only with a mounting known to about 0.25 mm and 0.1 degree,
-        docs/measured.md).
+        (:func:`pilotdyn.estimation.smoother.accelerometer_accelerations`; with the in-record
+        mounting fit when the import estimated the mounting; worth it only with a mounting
+        known to about 0.25 mm and 0.1 degree, docs/measured.md).
     """
 
     motion: str
@@ -263,9 +263,12 @@ def choose_route(experiment, law: str | None = None, excitation_band=None, motio
         acc = accelerations
         forced.append(f"--accelerations {accelerations}")
         if accelerations == "accelerometers":
-            reasons.append("accelerations from the arm sensors' accelerometers through the mechanism, after an "
-                           "in-record fit of each sensor's mounting: better than the differentiated gyroscopes "
-                           "only with a mounting known to about 0.25 mm and 0.1 deg (docs/measured.md)")
+            fitted = bool((getattr(experiment, "alignment", None) or {}).get("mounting_deg"))
+            reasons.append("accelerations from the arm sensors' accelerometers through the mechanism"
+                           + (", after an in-record fit of each sensor's mounting (the import estimated it)"
+                              if fitted else ", with the file's mounting as it is")
+                           + ": better than the differentiated gyroscopes only with a mounting known to about "
+                             "0.25 mm and 0.1 deg (docs/measured.md)")
     return Route(motion=motion_, weights=weights, epsilon=level, rate_crossover_hz=crossover, method=method_,
                  reasons=tuple(reasons), forced=tuple(forced), accelerations=acc)
 

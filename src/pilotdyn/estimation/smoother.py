@@ -61,7 +61,8 @@ def _noise_level(x: np.ndarray, rate: float, above_hz: float) -> np.ndarray:
 
 def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
                 lowpass_hz: float = 25.0, noise_above_hz: float = 30.0,
-                accelerations: str = "gyroscopes", gravity: np.ndarray | None = None) -> Motion:
+                accelerations: str = "gyroscopes", gravity: np.ndarray | None = None,
+                mounting_fit: bool | None = None) -> Motion:
     """Joint motion from the gyroscopes and the collective (module docstring).
 
     Parameters
@@ -89,6 +90,12 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
     gravity : ndarray of shape (3,), optional
         m/s^2, world, what the accelerometers sense (default ``(0, 0, -9.80665)``); used with
         ``accelerometers`` only.
+    mounting_fit : bool, optional
+        With ``accelerometers``: fit each sensor's offset and rotation in the record first
+        (:func:`accelerometer_accelerations`). Default: when the import estimated the
+        mountings (``experiment.alignment`` has ``mounting_deg``; the offsets are then the
+        metadata's, untested); not for a simulated record or a mounting the metadata gives
+        (a calibration jig's), which the fit could only make worse (docs/measured.md).
 
     Returns
     -------
@@ -151,7 +158,9 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
         from ..model.dynamics import gravity_vector
 
         g = gravity_vector(True) if gravity is None else np.asarray(gravity, dtype=float)
-        motion = accelerometer_accelerations(mechanism, experiment, motion, g)[0]
+        if mounting_fit is None:
+            mounting_fit = bool((getattr(experiment, "alignment", None) or {}).get("mounting_deg"))
+        motion = accelerometer_accelerations(mechanism, experiment, motion, g, iterations=2 if mounting_fit else 0)[0]
     return motion
 
 
@@ -254,7 +263,7 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
     # rates' included): 1 / (lower band edge), at least 2 s, at each end
     edge = max(2.0, 1.0 / band_hz[0])
     inner = (t >= t[0] + edge) & (t <= t[-1] - edge)
-    if inner.sum() < 100:
+    if iterations > 0 and inner.sum() < 100:
         raise ExperimentFileError(f"accelerometer accelerations: the record is too short for the mounting fit "
                                   f"(needs more than {2 * edge:g} s)")
 
@@ -295,5 +304,6 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
     A, res = sensor_point_accelerations(mechanism, frames, q, v, t, np.concatenate(rel, axis=1))
     lp = butter(2, crossover_hz, fs=rate, output="sos")
     A = A - sosfiltfilt(lp, A - a_m, axis=0)
-    fit["accelerometer"] = float(np.sqrt(np.mean(sosfiltfilt(sos, res, axis=0)[inner] ** 2)))
+    rows = inner if inner.sum() >= 100 else slice(None)
+    fit["accelerometer"] = float(np.sqrt(np.mean(sosfiltfilt(sos, res, axis=0)[rows] ** 2)))
     return replace(motion, a=A, source=motion.source + "+acc", fit_rms=fit), tuple(mounts)

@@ -2,7 +2,7 @@
 
     PYTHONPATH=src python3 bench/inertia_import.py [--seeds 0,1,2,3,4,5] [--duration 8]
         [--body fixed|drawn] [--bootstrap 6] [--imperfections realistic|perfect] [--json FILE]
-        [--diagnose]
+        [--diagnose] [--noise LEVEL]
 
 Per seed N: the table6 preset shortened to DURATION s, simulated with a body the estimator
 does not have (``fixed``: forearm mass x 1.08, upper-arm centre of mass x 0.94, the case of
@@ -18,6 +18,11 @@ posterior standard error (what main called determined on: singular value >= 1), 
 error with the chain bootstrap's error, the bias-corrected value and the truth; then, over the
 seeds, the 95 % coverage of the combinations called determined, before (posterior, ``s >= 1``)
 and after (the chain bootstrap's error included; ``--bootstrap 0``: none determined).
+
+``--noise LEVEL``: no export; the simulated file itself with noise LEVEL on every channel
+(``simulate --noise LEVEL --noise-channels all --noise-seed N``), identified by the plain
+command (kinematic reconstruction; no chain bootstrap there): before, the posterior's
+``s >= 1``; after, what RESULT.json calls determined.
 
 ``--diagnose``: on each seed's imported record, the gyro motion (the route's) with each
 channel (coordinates, velocities, accelerations, seat acceleration) in turn replaced by the
@@ -160,6 +165,7 @@ def run():
     ap.add_argument("--imperfections", default="realistic")
     ap.add_argument("--json")
     ap.add_argument("--diagnose", action="store_true")
+    ap.add_argument("--noise", help="simulated noisy records instead of imported ones (a level: low, high)")
     a = ap.parse_args()
     seeds = [int(x) for x in a.seeds.split(",")]
     before, after, nodraw, table = [], [], [], []
@@ -173,6 +179,21 @@ def run():
             scen, h5, rig, m5 = (work / f"{n}{seed}{e}" for n, e in (("s", ".toml"), ("e", ".h5"), ("set", ""),
                                                                    ("m", ".h5")))
             scen.write_text(text + "\n" + body)
+            if a.noise:
+                quiet(["simulate", str(scen), "-o", str(h5), "--noise", a.noise, "--noise-channels", "all",
+                       "--noise-seed", str(seed)])
+                ftrue = true_factors(h5)
+                out = work / f"r{seed}.json"
+                quiet(["identify", str(h5), "--law", "lvi-bias", "--inertia", "estimate", "-o", str(out)])
+                rows, unit = combos(out, ftrue)
+                for r in rows:
+                    if r["s"] >= 1.0:
+                        print(f"  seed {seed}: s = {r['s']:7.3g}  estimate {100 * unit * r['value']:+7.2f} ± "
+                              f"{100 * unit * r['posterior']:5.2f} %  truth {100 * unit * r['truth']:+7.2f} %  "
+                              f"{'determined' if r['determined'] else 'not determined'} ({r['chain']})  {r['label']}")
+                before += rows
+                after += rows
+                continue
             quiet(["simulate", str(scen), "-o", str(h5)])
             ftrue = true_factors(h5)
             quiet(["export-measured", str(h5), "-o", str(rig), "--imperfections", a.imperfections,
@@ -205,6 +226,12 @@ def run():
             table.append({"seed": seed, "true_factors": ftrue.tolist(), "bootstrap_0": res[0],
                           f"bootstrap_{a.bootstrap}": res[a.bootstrap]})
     hb = coverage(before, "posterior", lambda r: r["s"] >= 1.0)
+    if a.noise:
+        ha = coverage(after, "stderr", lambda r: r["determined"])
+        print(f"\n{len(seeds)} seeds, simulated, noise {a.noise} on every channel, body {a.body}, {a.duration:g} s:")
+        print(f"  before (posterior, s >= 1): {hb[1]} called determined, {hb[0]} covered by 1.96 posterior stderr")
+        print(f"  after: {ha[1]} called determined, {ha[0]} covered")
+        return
     ha = coverage(after, "stderr", lambda r: r["determined"])
     hall = coverage(after, "stderr", lambda r: True)
     hbc = sum(abs(r["bias_corrected"] - r["truth"]) <= 1.96 * r["stderr"] for r in after if r["s"] >= 1.0)

@@ -161,6 +161,7 @@ def test_cli_inertia_estimate(tmp_path):
     assert inert["mode"] == "estimate" and len(inert["combinations"]) == len(BODY_QUANTITIES)
     assert all(c["posterior_stderr"] <= c["prior_stderr"] + 1e-12 for c in inert["combinations"])
     assert sum(c["determined"] for c in inert["combinations"]) >= 3
+    assert inert["chain"] == "none"                                   # exact channels: the posterior decides
     assert inert["factors"]["forearm.mass"]["stderr"] < 0.10
     assert all("stderr_model" in p for p in r["parameters"])
     assert main(["identify", str(h5), "--law", "lvi-bias", "-o", str(tmp_path / "x.json"), "--inertia", "estimate",
@@ -286,3 +287,25 @@ def test_imported_record_calls_determined_only_what_it_covers(tmp_path):
     assert runs[3]["chain"] == "measured"
     # without the chain bootstrap an imported record determines none
     assert runs[0]["chain"] == "unmeasured" and not any(c["determined"] for c in runs[0]["combinations"])
+
+
+def test_noisy_simulated_record_determines_no_combination(tmp_path):
+    """A simulated record with noise low on every channel (kinematic reconstruction, no chain
+    bootstrap to measure its error): the posterior misses combinations it would call
+    determined by many standard errors, so none is called determined."""
+    text = short("table6", duration=5.0).text.replace("duration = 30.0", "duration = 5.0")
+    scen = tmp_path / "s.toml"
+    scen.write_text(text + "\n[model_error]\nforearm = { mass = 1.08 }\nupper_arm = { com = 0.94 }\n")
+    h5, out = tmp_path / "e.h5", tmp_path / "r.json"
+    assert main(["simulate", str(scen), "-o", str(h5), "--noise", "low", "--noise-channels", "all",
+                 "--noise-seed", "1"]) == 0
+    assert main(["identify", str(h5), "--law", "lvi-bias", "--inertia", "estimate", "-o", str(out)]) == 0
+    inert = json.loads(out.read_text())["inertia"]
+    names = inert["quantities"]
+    f_true = np.array([{("forearm", "mass"): 1.08, ("upper_arm", "com"): 0.94}.get(k, 1.0) for k in BODY_QUANTITIES])
+    prior = np.array([inert["prior"]["stderr"][n] for n in names])
+    z = [abs(c["value"] - np.array([c["loadings"][n] for n in names]) @ ((f_true - 1) / prior)) / c["posterior_stderr"]
+         for c in inert["combinations"] if c["singular_value"] >= 1]
+    assert z and max(z) > 5.0, z
+    assert not any(c["determined"] for c in inert["combinations"])
+    assert inert["chain"] == "unmeasured"

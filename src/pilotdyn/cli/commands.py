@@ -661,9 +661,9 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
         from ..estimation.uncertainty import DOMINATED
 
         result = with_chain(result, boot, DOMINATED)
-    elif result.inertia is not None and exp.source == "xsens":
-        # an imported record's reconstruction error dominates the inertial combinations and only
-        # the chain bootstrap measures it (estimation/inertia.py): without it none is determined
+    elif result.inertia is not None and not _exact_motion(rec):
+        # a reconstructed motion's error dominates the inertial combinations and only the chain
+        # bootstrap measures it (estimation/inertia.py): without it none is determined
         from dataclasses import replace
 
         result = replace(result, inertia=result.inertia.chain_unmeasured())
@@ -691,6 +691,21 @@ def _with_uncertainties(args, rec: _Record, law: str, result, inertia=None):
     if boot is not None:
         sections["chain_bootstrap"] = boot
     return result, sections
+
+
+def _exact_motion(rec: _Record) -> bool:
+    """Whether the record's motion is exact: the simulation's own (``--motion truth``) or the
+    kinematic reconstruction of a noise-free simulated file. Only then does ``--inertia
+    estimate``'s posterior alone describe the inertial combinations: any motion error of a
+    few per cent, which it does not see, moves them by many of its standard errors
+    (docs/model-error.md)."""
+    exp, source = rec.experiment, rec.motion.source
+    if source == "truth":
+        return True
+    noise = exp.noise if isinstance(exp.noise, dict) else {}
+    noise_free = exp.source != "xsens" and exp.truth is not None and bool(noise) \
+        and not float(noise.get("epsilon", 0.0) or 0.0)
+    return noise_free and source.startswith("kinematic")
 
 
 def _chain_bootstrap(args, rec: _Record, result, overrides, inertia=None):

@@ -317,8 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "towards the body model by --body-uncertainty (Gaussian prior); RESULT.json's inertia says "
                         "which combinations the record(s) determine, and the law's standard errors include the "
                         "factors' posterior uncertainty (linear laws; docs/model-error.md); on an imported record "
-                        "each combination's standard error is at least the chain bootstrap's error of it, and "
-                        "with --bootstrap 0 none is called determined")
+                        "each combination's standard error is at least the chain bootstrap's error of it; with "
+                        "--bootstrap 0, and on a noisy simulated or a measured file (no chain bootstrap), none "
+                        "is called determined")
     p.add_argument("--collective-uncertainty", metavar="FRACTION", type=_positive_fraction, default=None,
                    help="with --inertia estimate: the prior relative standard deviation of the collective's mass "
                         "(lever and grip head; its inertia with it), e.g. 0.01 once it is weighed (default: "

@@ -36,8 +36,9 @@ deviation is a few (docs/model-error.md). So a combination's standard error is a
 chain bootstrap's error of it (:meth:`InertialCombinations.with_chain`, from
 :func:`pilotdyn.estimation.bootstrap.chain_bootstrap`), and it is called ``determined`` when
 ``s_k >= DETERMINED`` and that total standard deviation is at most the prior's over
-``sqrt(1 + DETERMINED²)``; on an imported record whose chain was not measured (``--bootstrap
-0``, :meth:`InertialCombinations.chain_unmeasured`) none is.
+``sqrt(1 + DETERMINED²)``; on a reconstructed motion whose chain was not measured (an
+imported record with ``--bootstrap 0``, a noisy simulated or a measured file:
+:meth:`InertialCombinations.chain_unmeasured`) none is.
 """
 
 from __future__ import annotations
@@ -60,9 +61,9 @@ INERTIA_MODES = ("nominal", "estimate")
 #: singular value of the prior-scaled regressor from which a combination is called determined
 #: (the record's information on it equals the prior's: posterior sd = prior sd / sqrt(2))
 DETERMINED = 1.0
-#: what is known of the reconstruction chain's error in the combinations: ``none`` (no chain
-#: measured: a simulated record, whose reconstruction the posterior is taken to describe),
-#: ``measured`` (the chain bootstrap's error included), ``unmeasured`` (an imported record
+#: what is known of the reconstruction chain's error in the combinations: ``none`` (an exact
+#: motion: the simulation's, or the kinematic reconstruction of a noise-free simulated file),
+#: ``measured`` (the chain bootstrap's error included), ``unmeasured`` (any other motion
 #: without the chain bootstrap: no combination is called determined)
 CHAIN_STATES = ("none", "measured", "unmeasured")
 #: relative step of the central differences in the factors (pi is quadratic in each factor)
@@ -265,7 +266,7 @@ class InertialCombinations:
     def determined(self) -> np.ndarray:
         """Boolean (n_b,): ``s_k >= DETERMINED`` and the total standard error at most
         ``1 / sqrt(1 + DETERMINED²)`` prior standard deviations (the same bound when no chain
-        error is included); none when the chain of an imported record was not measured."""
+        error is included); none when the chain of a reconstructed motion was not measured."""
         if self.chain == "unmeasured":
             return np.zeros(self.singular_values.shape, dtype=bool)
         return (self.singular_values >= DETERMINED) & (self.total_stderr <= 1.0 / np.sqrt(1.0 + DETERMINED**2)
@@ -292,7 +293,7 @@ class InertialCombinations:
         return replace(self, chain="measured", chain_stderr=stderr, chain_bias=bias)
 
     def chain_unmeasured(self) -> "InertialCombinations":
-        """These combinations on an imported record whose chain was not measured: none determined."""
+        """These combinations on a reconstructed motion whose chain was not measured: none determined."""
         return replace(self, chain="unmeasured", chain_stderr=None, chain_bias=None)
 
     @property
@@ -365,8 +366,9 @@ _CHAIN_NOTES = {
     "measured": "each stderr at least the chain bootstrap's error of the combination (the motion "
                 "reconstruction's error, which the posterior does not see); 'chain': s >= 1 but the chain's error "
                 "exceeds prior / sqrt(2)",
-    "unmeasured": "imported record without the chain bootstrap (--bootstrap 0): the reconstruction's error, "
-                  "which dominates the combinations, is not measured, so none is called determined",
+    "unmeasured": "the motion is reconstructed from imported or noisy channels and the chain bootstrap did not "
+                  "measure its error (--bootstrap 0; it re-runs imported records only), which dominates the "
+                  "combinations: none is called determined",
 }
 
 
@@ -454,7 +456,7 @@ class InertiaEstimate:
         return replace(self, chain_stderr=stderr, chain_bias=bias, combinations=self.combinations.with_chain(e, scale))
 
     def chain_unmeasured(self) -> "InertiaEstimate":
-        """This estimate on an imported record whose chain was not measured (none determined)."""
+        """This estimate on a reconstructed motion whose chain was not measured (none determined)."""
         return replace(self, chain_stderr=None, chain_bias=None, combinations=self.combinations.chain_unmeasured())
 
     def to_dict(self) -> dict:

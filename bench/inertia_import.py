@@ -2,7 +2,7 @@
 
     PYTHONPATH=src python3 bench/inertia_import.py [--seeds 0,1,2,3,4,5] [--duration 8]
         [--body fixed|drawn] [--bootstrap 6] [--imperfections realistic|perfect] [--json FILE]
-        [--diagnose] [--noise LEVEL]
+        [--diagnose] [--noise LEVEL] [--accelerations gyroscopes|accelerometers]
 
 Per seed N: the table6 preset shortened to DURATION s, simulated with a body the estimator
 does not have (``fixed``: forearm mass x 1.08, upper-arm centre of mass x 0.94, the case of
@@ -10,7 +10,8 @@ tests/test_estimation_uncertainty.py; ``drawn``: ``[model_error] seed = N, sprea
 written as a virtual measured test (``pilotdyn export-measured E.h5 -o SET --imperfections
 IMPERFECTIONS --seed N``), imported (``pilotdyn import SET/metadata.toml -o M.h5``) and
 identified by ``pilotdyn identify M.h5 --law lvi-bias --inertia estimate --noise-draws 0
---no-alignment-uncertainty`` with ``--bootstrap 0`` and with ``--bootstrap B``.
+--no-alignment-uncertainty --accelerations ACCELERATIONS`` with ``--bootstrap 0`` and with
+``--bootstrap B``.
 
 For every combination ``c_k`` of the inertial factors RESULT.json gives, its truth is
 ``v_k . (f_true - 1) / prior``. Printed: per seed and combination the estimate, the fit's
@@ -165,6 +166,7 @@ def run():
     ap.add_argument("--imperfections", default="realistic")
     ap.add_argument("--json")
     ap.add_argument("--diagnose", action="store_true")
+    ap.add_argument("--accelerations", default="gyroscopes", help="identify --accelerations (the gyro motion's)")
     ap.add_argument("--noise", help="simulated noisy records instead of imported ones (a level: low, high)")
     a = ap.parse_args()
     seeds = [int(x) for x in a.seeds.split(",")]
@@ -204,7 +206,8 @@ def run():
                 out = work / f"r{seed}-b{b}.json"
                 t0 = time.process_time()
                 quiet(["identify", str(m5), "--law", "lvi-bias", "--inertia", "estimate", "--noise-draws", "0",
-                       "--no-alignment-uncertainty", "--bootstrap", str(b), "-o", str(out)])
+                       "--no-alignment-uncertainty", "--bootstrap", str(b), "--accelerations", a.accelerations,
+                       "-o", str(out)])
                 if b:
                     cpu.append(time.process_time() - t0)
                 res[b], unit = combos(out, ftrue)

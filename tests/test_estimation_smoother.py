@@ -72,3 +72,19 @@ def test_the_route_option_carries_the_accelerometers(record):
         m = route_motion(mech, exp, choose_route(exp, "lvi-bias", motion="gyro", accelerations=acc), g)
         err[acc] = _rel_rms(m.a, exp.truth.a)
     assert err["accelerometers"] < 0.5 * err["gyroscopes"], err
+
+
+def test_reconstruct_command_writes_the_accelerometer_motion(record, tmp_path, capsys):
+    from pilotdyn.cli import main
+    from pilotdyn.io.hdf5 import read_motion, write_experiment
+
+    exp, mech, g, _ = record
+    h5, out = tmp_path / "E.h5", tmp_path / "M.h5"
+    write_experiment(h5, exp)
+    assert main(["reconstruct", str(h5), "--motion", "gyro", "--accelerations", "accelerometers",
+                 "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "motion (gyro+rates+acc)" in text and "accelerometer" in text
+    assert "mounting fit moved" not in text          # a simulated record's mounting is not refitted
+    motion = read_motion(out, exp, h5)
+    assert _rel_rms(motion.a, exp.truth.a) < 2e-3

@@ -356,8 +356,12 @@ def cmd_reconstruct(args) -> int:
                  attrs={"route": json.dumps(rec.route.to_dict()),
                         "model_coordinates": list(rec.mechanism.coordinate_names),
                         "model": json.dumps(rec.arm.record)})
+    moved = {k: v for k, v in motion.fit_rms.items() if k.startswith(("offset_change_", "rotation_change_"))}
     print(f"{args.output}: motion ({motion.source}) of {motion.time.size} samples; fit RMS "
-          + ", ".join(f"{k} {v:.1e}" for k, v in motion.fit_rms.items()))
+          + ", ".join(f"{k} {v:.1e}" for k, v in motion.fit_rms.items() if k not in moved)
+          + ("; the accelerometers' mounting fit moved " + ", ".join(
+              f"{k.split('_change_')[1].rsplit('_', 1)[0]} {k.split('_change_')[0]} by {v:.3g} "
+              f"{'mm' if k.endswith('_mm') else 'deg'}" for k, v in moved.items()) if moved else ""))
     return 0
 
 

@@ -237,8 +237,9 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
     -------
     motion : Motion
         ``a`` replaced; ``source`` gains ``+acc``; ``fit_rms`` gains ``accelerometer`` (m/s^2,
-        RMS residual of the accelerometer equations in band) and, per sensor,
-        ``offset_change_<name>_mm`` and ``rotation_change_<name>_deg``.
+        RMS residual of the accelerometer equations in band) and, after a mounting fit, per
+        sensor ``offset_change_<name>_mm`` and ``rotation_change_<name>_deg`` (how far the fit
+        moved the mounting).
     mounts : tuple of ImuMount
         The mountings the accelerations were computed with.
     """
@@ -298,6 +299,8 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
         frames.append((joint, local))
         rel.append(meas)
         m0 = by_name[m.name]
+        if iterations == 0:
+            continue
         fit[f"offset_change_{m.name}_mm"] = float(1e3 * np.linalg.norm(np.asarray(m.offset) - np.asarray(m0.offset)))
         fit[f"rotation_change_{m.name}_deg"] = float(np.degrees(
             Rotation.from_matrix(m0.rotation_matrix.T @ m.rotation_matrix).magnitude()))

@@ -309,3 +309,22 @@ def test_noisy_simulated_record_determines_no_combination(tmp_path):
     assert z and max(z) > 5.0, z
     assert not any(c["determined"] for c in inert["combinations"])
     assert inert["chain"] == "unmeasured"
+
+
+def test_a_stack_of_noisy_records_determines_no_combination(tmp_path):
+    """Several records (the impedance stack) have no chain bootstrap: on reconstructed noisy
+    motions none of the inertial combinations is called determined, as for one record."""
+    text = short("table6", duration=5.0).text.replace("duration = 30.0", "duration = 5.0")
+    scen = tmp_path / "s.toml"
+    scen.write_text(text)
+    files = []
+    for seed in (1, 2):
+        h5 = tmp_path / f"e{seed}.h5"
+        assert main(["simulate", str(scen), "-o", str(h5), "--noise", "low", "--noise-channels", "all",
+                     "--noise-seed", str(seed)]) == 0
+        files.append(str(h5))
+    out = tmp_path / "r.json"
+    assert main(["identify", *files, "--law", "lvi-bias", "--inertia", "estimate", "-o", str(out)]) == 0
+    inert = json.loads(out.read_text())["inertia"]
+    assert inert["chain"] == "unmeasured"
+    assert not any(c["determined"] for c in inert["combinations"])

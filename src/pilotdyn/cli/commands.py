@@ -399,6 +399,12 @@ def _identify_records(args) -> int:
     res = identify_records(mechs, [rec.motion for rec in recs], args.law, gravity, inertia=inertia,
                            seat_positions=seats if all(p is not None for p in seats) else None,
                            cocontraction=args.cocontraction)
+    if res.inertia is not None and not all(_exact_motion(rec) for rec in recs):
+        # as for one record: the chain bootstrap, which alone measures a reconstructed motion's
+        # error of the inertial combinations, does not run on a stack, so none is determined
+        from dataclasses import replace
+
+        res = replace(res, inertia=res.inertia.chain_unmeasured())
     res, body = _records_body_uncertainty(res, mechs, recs, args, gravity, seats)
     imposed = [rec.experiment.truth.law if rec.experiment.truth is not None else None for rec in recs]
     truth = imposed if all(law is not None for law in imposed) else None

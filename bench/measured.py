@@ -4,6 +4,10 @@ clock offset: error against its uncertainty) and the identification (per-joint k
 impedance on the independent coordinates, the impedance seen at the collective) against the truth.
 
     PYTHONPATH=src python3 bench/measured.py --seeds 10 -o /tmp/measured [--motion plain,kinematic]
+        [--imperfections realistic|calibrated-mounting|FILE]
+
+Routes (``--motion``): ``plain`` (identify without options), ``accelerometers`` (identify
+``--accelerations accelerometers``), or any ``--motion`` value.
 
 Writes DIR/measured.json, DIR/measured.md (tables for docs/measured.md) and DIR/measured.png.
 """
@@ -61,15 +65,20 @@ def alignment_summary(records):
 
     mount = [v for r in records for v in r["mounting"].values()]
     errs = np.array([v["error_deg"] for v in mount])
-    uncs = np.array([v["uncertainty_deg"] for v in mount])
+    uncs = [v["uncertainty_deg"] for v in mount]
+    uncs = np.array(uncs, dtype=float) if all(u is not None for u in uncs) else uncs
     clock = np.array([r["clock"]["error_ms"] for r in records])
     cse = np.array([r["clock"]["stderr_ms"] for r in records])
     lines = [f"{len(records)} seeds, {len(mount)} mounting estimates.", "",
              "| estimate | mean abs error | largest | mean 1 sigma | covered (95 % claimed) | test |",
              "|---|---|---|---|---|---|"]
-    lines.append(f"| mounting rotation, magnitude (old test) | {errs.mean():.2f} deg | {errs.max():.2f} deg "
-                 f"| {uncs.mean():.2f} deg (largest axis) | {np.mean(errs <= Z95 * uncs) * 100:.0f} % "
-                 f"| \|e\| <= 1.96 sigma_max (not a 3-D bound) |")
+    if any(u is None for u in uncs):       # stated by a calibration (alignment.mounting = "metadata")
+        lines.append(f"| mounting rotation as the metadata states it (not estimated) | {errs.mean():.2f} deg "
+                     f"| {errs.max():.2f} deg | | | |")
+    else:
+        lines.append(f"| mounting rotation, magnitude (old test) | {errs.mean():.2f} deg | {errs.max():.2f} deg "
+                     f"| {uncs.mean():.2f} deg (largest axis) | {np.mean(errs <= Z95 * uncs) * 100:.0f} % "
+                     f"| \|e\| <= 1.96 sigma_max (not a 3-D bound) |")
     full = [v for v in mount if v.get("covariance_deg2") is not None]
     if full:
         E = np.array([v["error_vector_deg"] for v in full])
@@ -159,7 +168,11 @@ def impedance_scores(imp, exact):
     return out
 
 
-def run(seeds, folder: Path, motions):
+#: identify's options per route name of --motion (other names: --motion NAME)
+ROUTE_OPTIONS = {"plain": [], "accelerometers": ["--accelerations", "accelerometers"]}
+
+
+def run(seeds, folder: Path, motions, imperfections: str = "realistic"):
     folder.mkdir(parents=True, exist_ok=True)
     sim = folder / "table6.h5"
     if not sim.exists():
@@ -175,7 +188,7 @@ def run(seeds, folder: Path, motions):
     for seed in seeds:
         d = folder / f"seed{seed}"
         if not (d / "metadata.toml").exists():
-            main(["export-measured", str(sim), "-o", str(d), "--seed", str(seed)])
+            main(["export-measured", str(sim), "-o", str(d), "--seed", str(seed), "--imperfections", imperfections])
         bar.update(1)
         m = d / "measured.h5"
         if not m.exists():
@@ -190,7 +203,7 @@ def run(seeds, folder: Path, motions):
         for motion in motions:
             out = d / f"R-{motion}.json"
             if not out.exists():
-                extra = [] if motion == "plain" else ["--motion", motion]
+                extra = ROUTE_OPTIONS.get(motion, ["--motion", motion])
                 cpu = time.process_time()
                 main(["identify", str(m), "--law", "lvi-bias", *extra, "-o", str(out)])
                 (d / f"R-{motion}.cpu").write_text(f"{time.process_time() - cpu:.1f}\n")
@@ -312,7 +325,7 @@ def figure(records, motions, path):
     seeds = [r["seed"] for r in records]
     for name, mk in (("upper_arm", "o"), ("forearm", "s")):
         e = [r["mounting"][name]["error_deg"] for r in records]
-        u = [Z95 * r["mounting"][name]["uncertainty_deg"] for r in records]
+        u = [Z95 * (r["mounting"][name]["uncertainty_deg"] or 0.0) for r in records]   # 0: stated, not estimated
         ax[0].errorbar(seeds, e, yerr=u, fmt=mk, capsize=3, label=name)
     ax[0].axhline(1.0, color="k", lw=0.8, ls="--")
     ax[0].set(xlabel="seed", ylabel="mounting error (deg), bar: 1.96 sigma", title="mounting after import")
@@ -325,7 +338,7 @@ def figure(records, motions, path):
         keys = list(records[0]["routes"][motion]["impedance"])
         e = np.array([[r["routes"][motion]["impedance"][k]["error_percent"] for k in keys] for r in records])
         ax[2].plot(range(len(keys)), np.abs(e).mean(axis=0), "o-",
-                   label="plain identify" if motion == "plain" else f"--motion {motion}")
+                   label="plain identify" if motion == "plain" else " ".join(ROUTE_OPTIONS.get(motion, ["--motion", motion])))
         ax[2].set_xticks(range(len(keys)), keys, rotation=60, fontsize=7)
     ax[2].axhline(5.0, color="k", lw=0.8, ls="--")
     ax[2].set_yscale("log")
@@ -340,11 +353,13 @@ def cli():
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--motion", default="plain,kinematic",
                    help="routes: plain (identify without options, as a user runs it) and/or --motion values")
+    p.add_argument("--imperfections", default="realistic",
+                   help="export-measured's --imperfections (realistic, calibrated-mounting, perfect or a TOML file)")
     p.add_argument("-o", "--output", default="/tmp/measured")
     a = p.parse_args()
     folder = Path(a.output)
     motions = a.motion.split(",")
-    records = run(list(range(a.seeds)), folder, motions)
+    records = run(list(range(a.seeds)), folder, motions, a.imperfections)
     (folder / "measured.json").write_text(json.dumps(records, indent=1))
     text = summarise(records, motions)
     (folder / "measured.md").write_text(text)

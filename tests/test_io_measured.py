@@ -256,3 +256,23 @@ def test_noise_free_round_trip_finds_the_clock_offset(tmp_path):
     assert abs(out.truth["clock_offset"]) > 0.005
     # measured: 0.41 ms with the floor, 12.1 ms without
     assert 1e3 * abs(report.clock["applied"] - out.truth["clock_offset"]) < 1.0, report.clock
+
+
+def test_a_calibrated_mounting_is_stated_in_the_metadata_and_kept_by_the_import(tmp_path):
+    from pilotdyn.simulation.sensor_errors import CALIBRATED_MOUNTING
+
+    exp = run_scenario(load_preset("table6").with_test(duration=3.0), progress=False)
+    imp = load_imperfections("calibrated-mounting")
+    assert imp == CALIBRATED_MOUNTING and imp.mounting_rotation_deg == 20.0
+    out = export_measured(exp, tmp_path / "set", imp, seed=3)
+    text = out.metadata.read_text()
+    assert 'mounting = "metadata"' in text and "mounting_calibrated = true" in text
+    imported, report = import_with_report(out.metadata)
+    for name, s in out.truth["sensors"].items():
+        assert s["mounting_error_deg"] > 1.0                         # the straps moved it
+        assert s["stated_mounting_error_deg"] <= 0.1 + 1e-9 and s["stated_offset_error"] <= 0.00025 + 1e-12
+        m = next(m for m in imported.mounts if m.name == name)
+        assert np.allclose(np.degrees(m.rotation), s["stated_rotation_deg"], atol=1e-9)
+        assert np.allclose(m.offset, s["stated_offset"], atol=1e-12)
+        assert report.alignment[name]["method"] == "metadata"
+    assert "mounting_deg" not in imported.alignment                    # nothing estimated, nothing to propagate

@@ -398,9 +398,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "what the rig hid.")
     p.add_argument("experiment", help="simulated experiment file (HDF5, from 'pilotdyn simulate')")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder to write (created if needed)")
-    p.add_argument("--imperfections", default="realistic", metavar="FILE|realistic|perfect",
+    p.add_argument("--imperfections", default="realistic", metavar="FILE|realistic|perfect|calibrated-mounting",
                    help="'realistic' (default: the MTx figures of docs/measured.md), 'perfect' (exact "
-                        "channels, same layout), or a TOML file overriding fields of 'realistic'")
+                        "channels, same layout), 'calibrated-mounting' (realistic, but the metadata states each "
+                        "sensor's mounting as a calibration gives it, within 0.1 deg and 0.25 mm), or a TOML file "
+                        "overriding fields of 'realistic'")
     p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     p.set_defaults(func=commands.cmd_export_measured)
 

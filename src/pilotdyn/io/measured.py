@@ -32,6 +32,7 @@ from ..errors import ConfigurationError, ExperimentFileError
 from ..model.sensors import add_imu_frames, imu_channels
 from ..simulation.sensor_errors import (
     DEG,
+    CALIBRATED_MOUNTING,
     PERFECT,
     REALISTIC,
     Imperfections,
@@ -92,7 +93,8 @@ HIDDEN_SPECS = ("heading_deg",)
 
 def load_imperfections(spec: str | None) -> Imperfections:
     """``None`` or ``'realistic'`` -> :data:`REALISTIC`; ``'perfect'`` -> :data:`PERFECT`;
-    else a TOML file whose ``[imperfections]`` table (or top level) overrides
+    ``'calibrated-mounting'`` -> :data:`CALIBRATED_MOUNTING` (realistic sensors, the mounting
+    stated by a calibration to 0.1 deg and 0.25 mm); else a TOML file whose ``[imperfections]`` table (or top level) overrides
     :data:`REALISTIC` field by field.
 
     Parameters
@@ -112,6 +114,8 @@ def load_imperfections(spec: str | None) -> Imperfections:
         return REALISTIC
     if spec == "perfect":
         return PERFECT
+    if spec == "calibrated-mounting":
+        return CALIBRATED_MOUNTING
     where = f"imperfections file '{spec}'"
     doc = read_toml(spec, where, ConfigurationError)
     table = doc.get("imperfections", doc)
@@ -174,16 +178,30 @@ def export_measured(experiment, folder, imperfections: Imperfections = REALISTIC
     exact = imu_channels(mech, add_imu_frames(mech, true_mounts), record.q, record.v, record.a,
                          record.seat_position, record.seat_acceleration, g)
 
+    # what the metadata states: the nominal mounting (for the import to estimate), or the
+    # rig's calibration of the true one
+    stated = nominal
+    if imp.mounting_calibrated:
+        stated = tuple(perturbed_mount(m, imp.mounting_calibration_deg, imp.mounting_calibration_offset,
+                                       _rng(seed, 9, k)) for k, m in enumerate(true_mounts))
+
     idx = np.arange(0, record.q.shape[0], ratio)  # the Xsens samples
     files, sensor_truth = {}, {}
     for k, (m, m_nominal) in enumerate(zip(true_mounts, nominal)):
         files[m.name], sensor_truth[m.name] = _write_sensor(folder, exact[m.name], m, m_nominal, idx, imp,
                                                             seed, k)
+        if imp.mounting_calibrated:
+            s = stated[k]
+            sensor_truth[m.name].update(
+                stated_rotation_deg=np.degrees(s.rotation).tolist(), stated_offset=s.offset.tolist(),
+                stated_mounting_error_deg=float(np.degrees(Rotation.from_matrix(
+                    s.rotation_matrix.T @ m.rotation_matrix).magnitude())),
+                stated_offset_error=float(np.linalg.norm(s.offset - m.offset)))
     cockpit = folder / "cockpit.csv"
     delta = _write_cockpit(cockpit, record, imp, seed)
     metadata = folder / "metadata.toml"
     with atomic_path(metadata) as tmp:
-        tmp.write_text(_metadata_text(experiment.scenario, scenario, nominal, files, g, imp,
+        tmp.write_text(_metadata_text(experiment.scenario, scenario, stated, files, g, imp,
                                       seed, source_name), encoding="utf-8")
     hidden = {"seed": int(seed), "imperfections": imp.as_dict(), "heading_deg": imp.heading_deg,
               "clock_offset": delta, "clock_drift_ppm": imp.clock_drift_ppm,
@@ -381,8 +399,9 @@ def _write_cockpit(path: Path, record: _RigRecord, imp: Imperfections, seed: int
 def _metadata_text(scenario_text: str, scenario, nominal, files: dict, g: np.ndarray, imp: Imperfections,
                    seed: int, source_name: str) -> str:
     """``metadata.toml`` as the experimenter writes it: nominal values only (the scenario's
-    subject, arm and cockpit; the nominal mountings and time offset; heading, clock offset
-    and mounting to be estimated; the rig's sensor specs, not this record's draws)."""
+    subject, arm and cockpit; the mountings ``nominal`` states (the nominal ones, or a
+    calibration's) and the nominal time offset; heading, clock offset and, unless calibrated,
+    mounting to be estimated; the rig's sensor specs, not this record's draws)."""
     xsens_rate = imp.xsens_rate_hz
     doc = tomllib.loads(scenario_text)
     gravity = float(np.linalg.norm(g))
@@ -403,7 +422,9 @@ def _metadata_text(scenario_text: str, scenario, nominal, files: dict, g: np.nda
                  f"time_offset = {DAQ_LEAD!r}       # s, nominal: the trigger", ""]
     meta += ['[seat]', 'file = "cockpit.csv"', "", '[collective]', 'file = "cockpit.csv"', 'zero = "auto"', "",
              '[alignment]', 'static = "auto"',
-             'mounting = "kinematic"        # static interval, then gyroscopes through the mechanism',
+             ('mounting = "metadata"         # calibrated: the sensors sit as stated above'
+              if imp.mounting_calibrated else
+              'mounting = "kinematic"        # static interval, then gyroscopes through the mechanism'),
              'clock_offset = "estimate"     # the cockpit clock is not the Xsens one', "",
              "# the rig's sensor specs (datasheet figures, not this record's draws): the chain",
              "# bootstrap of pilotdyn identify simulates them (docs/measured.md)", "[sensor_model]"]

@@ -23,7 +23,7 @@ The figures of :data:`REALISTIC` and where they come from: ``docs/measured.md`` 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from ..errors import ConfigurationError
 from ..model.sensors import ImuMount
 from ..schema import BOOLEAN, INTEGER, NUMBER, Field, read_table
 
-__all__ = ["Imperfections", "REALISTIC", "PERFECT", "imperfections_from_mapping",
+__all__ = ["Imperfections", "REALISTIC", "PERFECT", "CALIBRATED_MOUNTING", "imperfections_from_mapping",
            "inertial_errors", "fusion_orientation", "perturbed_mount", "dropped_packets",
            "quantise", "white_sigma"]
 
@@ -73,6 +73,16 @@ class Imperfections:
         deg, largest angle of the true mounting rotation away from the nominal one.
     mounting_offset : float
         m, largest distance of the true sensor origin from the nominal offset.
+    mounting_calibrated : bool
+        True: the rig's mounting is calibrated (a jig measured on a coordinate-measuring
+        machine, say): the metadata states each sensor's true mounting within
+        ``mounting_calibration_deg`` and ``mounting_calibration_offset`` and says
+        ``alignment.mounting = "metadata"``; False (default): it states the nominal mounting,
+        for the import to estimate.
+    mounting_calibration_deg : float
+        deg, largest angle between the calibrated (stated) and the true mounting rotation.
+    mounting_calibration_offset : float
+        m, largest distance between the calibrated (stated) and the true sensor origin.
     xsens_rate_hz : float
         Hz, Xsens output rate (must divide the simulation's rate).
     daq_rate_hz : float
@@ -110,6 +120,9 @@ class Imperfections:
     exact_orientation: bool = False
     mounting_rotation_deg: float = 0.0
     mounting_offset: float = 0.0
+    mounting_calibrated: bool = False
+    mounting_calibration_deg: float = 0.0
+    mounting_calibration_offset: float = 0.0
     xsens_rate_hz: float = 100.0
     daq_rate_hz: float = 1000.0
     clock_offset: float = 0.0
@@ -145,6 +158,12 @@ REALISTIC = Imperfections(
 
 #: No imperfection but the rig's layout (rates, static interval): the exact channels.
 PERFECT = Imperfections(exact_orientation=True)
+
+#: :data:`REALISTIC` with the mounting calibrated to 0.1 deg and 0.25 mm (what the impedance's
+#: off-diagonal needs from the accelerometers, docs/measured.md; an assumption about a jig, not
+#: a datasheet figure)
+CALIBRATED_MOUNTING = replace(REALISTIC, mounting_calibrated=True, mounting_calibration_deg=0.1,
+                              mounting_calibration_offset=0.00025)
 
 
 #: Fields of :class:`Imperfections` that must be > 0 (the rates, and the drift's correlation

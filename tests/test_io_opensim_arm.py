@@ -323,3 +323,26 @@ def test_round_trip_with_the_hand_welded_to_a_handle_on_the_collective(exported,
     exp = simulate_arm_osim(other, DURATION, RATE, accuracy=1e-11, progress=False)
     res = _identify(tmp_path, exp, other, "lvi-bias", G)
     _check(res, law, 1e-3)
+
+
+def test_accelerometer_accelerations_of_the_opensim_imus(exported, opensim_run):
+    """The gyro motion's accelerations from OpenSim's own IMU accelerometers, through the .osim
+    mechanism (its body frames apart from the joints'), against the kinematic reconstruction of
+    the same exact channels: an independent simulator's specific forces."""
+    from dataclasses import replace as _replace
+
+    from pilotdyn.estimation.reconstruction import reconstruct
+    from pilotdyn.estimation.smoother import gyro_motion
+    from pilotdyn.io.arm_model import load_arm_model, with_mounts
+
+    _, _, _, _, path = exported
+    model = load_arm_model(path)
+    exp = with_mounts(_replace(opensim_run, mounts=()), model, path)
+    assert model.mechanism.body_placements                      # the .osim's body frames are used
+    ref = reconstruct(model.mechanism, exp, gravity=G).a
+    mid = slice(60, -60)
+    acc = gyro_motion(model.mechanism, exp, accelerations="accelerometers", gravity=G).a
+    gyro = gyro_motion(model.mechanism, exp).a
+    err_acc = _rel_rms(acc[mid], ref[mid])
+    assert err_acc < 2e-3, err_acc                    # 2.8e-4 here; the differentiated rates 3.4e-2
+    assert err_acc < 0.2 * _rel_rms(gyro[mid], ref[mid])

@@ -22,8 +22,9 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   (``estimation.smoother.accelerometer_accelerations``) instead of the differentiated rates, on
   records imported with the true clock offset: with the true mountings (from truth.json), the
   true mountings moved by a small offset or rotation of random direction (the accuracy a
-  mounting calibration would need), and the import's own mountings with and without the
-  in-record mounting fit;
+  mounting calibration would need), with the true mountings and the simulation's coordinates
+  (the smoothed rates kept), and the import's own mountings with and without the in-record
+  mounting fit;
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
   errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
@@ -240,6 +241,10 @@ def accelerometers(b: Bench, names, seeds):
                 return b.error(mech, accelerometer_accelerations(mech, e, motion, b.gravity, iterations=iterations)[0])
             rows.setdefault("the gyroscopes (the plain route)", []).append(b.error(mech, motion))
             rows.setdefault("the accelerometers, true mounting", []).append(acc())
+            q_true = b.truth_on(exp.time)[0]
+            a_acc = accelerometer_accelerations(mech, exp, motion, b.gravity, iterations=0)[0].a
+            rows.setdefault("the accelerometers, true mounting, the simulation's coordinates q", []).append(
+                b.error(mech, replace(motion, q=q_true, a=a_acc)))
             for mm in offsets_mm:
                 moved = tuple(ImuMount(m.name, m.segment, np.asarray(m.offset) + 1e-3 * mm * unit(rng), m.rotation)
                               for m in exp.mounts)

@@ -23,7 +23,8 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   records imported with the true clock offset: with the true mountings (from truth.json), the
   true mountings moved by a small offset or rotation of random direction (the accuracy a
   mounting calibration would need), with the true mountings and the simulation's coordinates
-  (the smoothed rates kept), and the import's own mountings with and without the in-record
+  (the smoothed rates kept) or the grip coordinate held below 0.15 Hz instead of 0.05 Hz, and
+  the import's own mountings with and without the in-record
   mounting fit;
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
@@ -221,7 +222,7 @@ def shift(b: Bench, names, seeds):
 def accelerometers(b: Bench, names, seeds):
     from scipy.spatial.transform import Rotation
 
-    from pilotdyn.estimation.smoother import accelerometer_accelerations
+    from pilotdyn.estimation.smoother import accelerometer_accelerations, gyro_motion
     from pilotdyn.model.sensors import ImuMount
 
     def unit(rng):
@@ -245,6 +246,9 @@ def accelerometers(b: Bench, names, seeds):
             a_acc = accelerometer_accelerations(mech, exp, motion, b.gravity, iterations=0)[0].a
             rows.setdefault("the accelerometers, true mounting, the simulation's coordinates q", []).append(
                 b.error(mech, replace(motion, q=q_true, a=a_acc)))
+            held = gyro_motion(mech, exp, crossover_hz=0.15, accelerations="accelerometers", gravity=b.gravity)
+            rows.setdefault("the accelerometers, true mounting, grip coordinate held below 0.15 Hz", []).append(
+                b.error(mech, held))
             for mm in offsets_mm:
                 moved = tuple(ImuMount(m.name, m.segment, np.asarray(m.offset) + 1e-3 * mm * unit(rng), m.rotation)
                               for m in exp.mounts)

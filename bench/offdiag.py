@@ -232,7 +232,7 @@ def accelerometers(b: Bench, names, seeds):
     offsets_mm, rotations_deg = (0.25, 0.5, 1.0, 2.0), (0.05, 0.1, 0.3)
     print(_header("true clock; accelerations from (mean ± SD over seeds)"))
     for fam in names:
-        rows = {}
+        rows, errors = {}, {}
         for s in seeds:
             mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True, mounting=True))
             rng = np.random.default_rng(1000 + s)
@@ -257,11 +257,26 @@ def accelerometers(b: Bench, names, seeds):
                 moved = tuple(ImuMount(m.name, m.segment, m.offset, (Rotation.from_rotvec(m.rotation) * Rotation.from_rotvec(
                     np.radians(deg) * unit(rng))).as_rotvec()) for m in exp.mounts)
                 rows.setdefault(f"the accelerometers, true mounting, rotation {deg:g} deg off", []).append(acc(moved))
-            mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True))
+            folder = b.variant(fam, s, clock=True)
+            mech, exp, motion, _ = b.motion(folder)
             rows.setdefault("the accelerometers, the import's mounting", []).append(acc())
             rows.setdefault("the accelerometers, the import's mounting + in-record fit", []).append(acc(iterations=2))
+            truth = json.loads((folder / "truth.json").read_text())["sensors"]
+            fitted = accelerometer_accelerations(mech, exp, motion, b.gravity, iterations=2)[1]
+            for label, mounts in (("import", exp.mounts), ("fit", fitted)):
+                for m in mounts:
+                    t = truth[m.name]
+                    errors.setdefault(label, []).append((
+                        1e3 * np.linalg.norm(np.asarray(m.offset) - t["offset"]),
+                        np.degrees((Rotation.from_rotvec(np.radians(t["rotation_deg"])).inv()
+                                    * Rotation.from_rotvec(m.rotation)).magnitude())))
         for k, e in rows.items():
             print(_row(f"{fam}: {k}", e), flush=True)
+        for label, what in (("import", "as imported"), ("fit", "after the in-record fit")):
+            e = np.array(errors[label])
+            print(f"\n{fam}: mounting {what} against truth.json ({len(e)} sensors): offset error mean "
+                  f"{e[:, 0].mean():.1f} mm (largest {e[:, 0].max():.1f}), rotation error mean {e[:, 1].mean():.2f} deg "
+                  f"(largest {e[:, 1].max():.2f})")
 
 
 def measured(folder: Path):

@@ -220,6 +220,7 @@ def shift(b: Bench, names, seeds):
 
 
 def accelerometers(b: Bench, names, seeds):
+    from scipy.signal import butter, sosfiltfilt
     from scipy.spatial.transform import Rotation
 
     from pilotdyn.estimation.smoother import accelerometer_accelerations, gyro_motion
@@ -242,8 +243,14 @@ def accelerometers(b: Bench, names, seeds):
                 return b.error(mech, accelerometer_accelerations(mech, e, motion, b.gravity, iterations=iterations)[0])
             rows.setdefault("the gyroscopes (the plain route)", []).append(b.error(mech, motion))
             rows.setdefault("the accelerometers, true mounting", []).append(acc())
-            q_true = b.truth_on(exp.time)[0]
+            q_true, _, a_true, _ = b.truth_on(exp.time)
             a_acc = accelerometer_accelerations(mech, exp, motion, b.gravity, iterations=0)[0].a
+            band = butter(4, [0.2, 10.0], btype="bandpass", fs=exp.sample_rate, output="sos")
+            inner = slice(int(6 * exp.sample_rate), -int(2 * exp.sample_rate))    # after the rest, off the ends
+            for label, a_est in (("gyroscopes", motion.a), ("accelerometers", a_acc)):
+                err = sosfiltfilt(band, a_est - a_true, axis=0)[inner][:, [COORDINATES.index("collective"),
+                                                                           COORDINATES.index("grip")]]
+                errors.setdefault(f"band {label}", []).append(np.sqrt(np.mean(err**2, axis=0)))
             rows.setdefault("the accelerometers, true mounting, the simulation's coordinates q", []).append(
                 b.error(mech, replace(motion, q=q_true, a=a_acc)))
             held = gyro_motion(mech, exp, crossover_hz=0.15, accelerations="accelerometers", gravity=b.gravity)
@@ -272,6 +279,10 @@ def accelerometers(b: Bench, names, seeds):
                                     * Rotation.from_rotvec(m.rotation)).magnitude())))
         for k, e in rows.items():
             print(_row(f"{fam}: {k}", e), flush=True)
+        for label in ("gyroscopes", "accelerometers"):
+            e = np.array(errors[f"band {label}"])
+            print(f"\n{fam}: 0.2-10 Hz RMS error of the accelerations from the {label} (true mounting), mean over "
+                  f"seeds: collective {e[:, 0].mean():.3f}, grip {e[:, 1].mean():.3f} rad/s^2")
         for label, what in (("import", "as imported"), ("fit", "after the in-record fit")):
             e = np.array(errors[label])
             print(f"\n{fam}: mounting {what} against truth.json ({len(e)} sensors): offset error mean "

@@ -21,12 +21,14 @@ turned to world axes by the *mechanism's* orientation of the sensor at the smoot
 (not the fused one), gives its point's acceleration relative to the seat, ``R f + g -
 a_seat``, and the accelerations of both points with the closure's acceleration equations
 give ``q̈``. The derivative of a gyroscope's white noise grows with frequency while an
-accelerometer's noise is flat: on the virtual measured test the in-band error of the grip's
-acceleration is 0.02 rad/s² instead of 0.05-0.12 (docs/measured.md). The accelerometers need
-each sensor's mounting better than the import gives it (a 2 cm offset error puts 10-20 % of
-the relative acceleration into the wrong place): the offset and a rotation correction of each
-sensor are estimated first, by least squares on the accelerometer equations over the band
-where the gyroscope-derived accelerations are accurate.
+accelerometer's noise is flat: on the virtual measured test, with the true mounting, the
+0.2-10 Hz error of the grip's acceleration is 0.056 rad/s² instead of 0.119 (the collective's
+0.012 instead of 0.064; ``bench/offdiag.py accelerometers``, docs/measured.md). But the
+accelerometers need each sensor's mounting to about 0.25 mm and 0.1 degree for the
+impedance's off-diagonal, far better than the import gives it: when the import estimated the
+mounting, the offset and a rotation correction of each sensor are fitted first, by least
+squares on the accelerometer equations over the band where the gyroscope-derived
+accelerations are accurate (which halves the offset error, not enough).
 """
 
 from __future__ import annotations

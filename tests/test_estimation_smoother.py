@@ -88,3 +88,12 @@ def test_reconstruct_command_writes_the_accelerometer_motion(record, tmp_path, c
     assert "mounting fit moved" not in text          # a simulated record's mounting is not refitted
     motion = read_motion(out, exp, h5)
     assert _rel_rms(motion.a, exp.truth.a) < 2e-3
+
+
+def test_a_missing_sensor_is_one_message(record):
+    from pilotdyn.errors import ExperimentFileError
+
+    exp, mech, g, motion = record
+    one = replace(exp, mounts=tuple(m for m in exp.mounts if m.name == "upper_arm"))
+    with pytest.raises(ExperimentFileError, match="missing: imu/forearm"):
+        accelerometer_accelerations(mech, one, motion, g)

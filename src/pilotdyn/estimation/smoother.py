@@ -260,6 +260,10 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
     pl = kin.placements(q)
     sos = butter(2, band_hz, btype="bandpass", fs=rate, output="sos")
     by_name = {m.name: m for m in experiment.mounts}
+    missing = [name for name in IMUS if name not in by_name or name not in experiment.imus]
+    if missing:
+        raise ExperimentFileError("accelerometer accelerations need both arm sensors mounted; missing: "
+                                  + ", ".join(f"imu/{name}" for name in missing))
     mounts = [by_name[name] for name in IMUS]
     fit = dict(motion.fit_rms)
     # the fit leaves out the record's ends, where the filters' transients are (the smoothed
@@ -295,9 +299,8 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
             rot = (Rotation.from_matrix(m.rotation_matrix) * Rotation.from_rotvec(sol[3:])).as_rotvec()
             mounts[k] = ImuMount(m.name, m.segment, np.asarray(m.offset, dtype=float) + sol[:3], rot)
     rel, frames = [], []
-    residual_band = []
-    for k, m in enumerate(mounts):
-        joint, local, Rs, ps, f, meas = point(m)
+    for m in mounts:
+        joint, local, _, _, _, meas = point(m)
         frames.append((joint, local))
         rel.append(meas)
         m0 = by_name[m.name]

@@ -356,12 +356,18 @@ def cmd_reconstruct(args) -> int:
                  attrs={"route": json.dumps(rec.route.to_dict()),
                         "model_coordinates": list(rec.mechanism.coordinate_names),
                         "model": json.dumps(rec.arm.record)})
-    moved = {k: v for k, v in motion.fit_rms.items() if k.startswith(("offset_change_", "rotation_change_"))}
+    from ..estimation.reconstruction import IMUS
+
+    # the accelerometers' mounting fit (estimation/smoother.py) reports how far it moved each sensor
+    moved = {}
+    for name in IMUS:
+        for what, unit in (("offset", "mm"), ("rotation", "deg")):
+            key = f"{what}_change_{name}_{unit}"
+            if key in motion.fit_rms:
+                moved[key] = f"{name} {what} by {motion.fit_rms[key]:.3g} {unit}"
     print(f"{args.output}: motion ({motion.source}) of {motion.time.size} samples; fit RMS "
           + ", ".join(f"{k} {v:.1e}" for k, v in motion.fit_rms.items() if k not in moved)
-          + ("; the accelerometers' mounting fit moved " + ", ".join(
-              f"{k.split('_change_')[1].rsplit('_', 1)[0]} {k.split('_change_')[0]} by {v:.3g} "
-              f"{'mm' if k.endswith('_mm') else 'deg'}" for k, v in moved.items()) if moved else ""))
+          + ("; the accelerometers' mounting fit moved " + ", ".join(moved.values()) if moved else ""))
     return 0
 
 

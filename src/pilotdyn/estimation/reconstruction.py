@@ -291,10 +291,7 @@ def reconstruct(mechanism: Mechanism, experiment, weights: ReconstructionWeights
     def residuals(q, rows):
         return _driving_residuals(kin, frames, coll, rel_pos, rot_meas, q, rows)
 
-    # dependent and independent coordinates of the null-space solves: QR with column
-    # pivoting of the closure Jacobian at the initial configuration
-    piv = qr(mechanism.closure_jacobian(mechanism.q0()), pivoting=True)[2]
-    split = (np.sort(piv[:6]), np.sort(piv[6:]))
+    split = _null_space_split(mechanism)
     with progress_bar(float(time[-1]) - t0, progress, desc="reconstruct") as bar:
         Q = None
         if engine == "compiled":
@@ -511,10 +508,15 @@ def sensor_point_accelerations(mechanism: Mechanism, frames, q: np.ndarray, v: n
         pf = kin.frame_placement(pl, joint, local)[1]
         kin.point_jacobian(pl, joint, pf, out=J[:, 1 + 6 * i:7 + 6 * i])
     _, C = kin.closure(pl)
-    piv = qr(mechanism.closure_jacobian(mechanism.q0()), pivoting=True)[2]
-    split = (np.sort(piv[:6]), np.sort(piv[6:]))
     W = np.broadcast_to(np.eye(6), (n, 6, 6))
-    return _solve_accelerations(kin, frames, pl, J, C, q, v, acceleration, W, time, split)
+    return _solve_accelerations(kin, frames, pl, J, C, q, v, acceleration, W, time, _null_space_split(mechanism))
+
+
+def _null_space_split(mechanism: Mechanism) -> tuple:
+    """Dependent (6) and independent (2) coordinates of the null-space solves
+    (:func:`_constrained_lsq`): QR with column pivoting of the closure Jacobian at ``q0``."""
+    piv = qr(mechanism.closure_jacobian(mechanism.q0()), pivoting=True)[2]
+    return np.sort(piv[:6]), np.sort(piv[6:])
 
 
 def _constrained_lsq(H, g, C, c, time, rows, split):

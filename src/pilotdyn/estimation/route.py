@@ -253,7 +253,7 @@ def choose_route(experiment, law: str | None = None, excitation_band=None, motio
     # accelerations of the gyro motion
     acc = "gyroscopes"
     if accelerations is not None:
-        from .smoother import ACCELERATIONS
+        from .smoother import ACCELERATIONS, mounting_estimated
 
         if accelerations not in ACCELERATIONS:
             raise PilotdynError(f"--accelerations must be one of {', '.join(ACCELERATIONS)}, got {accelerations!r}")
@@ -263,7 +263,7 @@ def choose_route(experiment, law: str | None = None, excitation_band=None, motio
         acc = accelerations
         forced.append(f"--accelerations {accelerations}")
         if accelerations == "accelerometers":
-            fitted = bool((getattr(experiment, "alignment", None) or {}).get("mounting_deg"))
+            fitted = mounting_estimated(experiment)
             reasons.append("accelerations from the arm sensors' accelerometers through the mechanism"
                            + (", after an in-record fit of each sensor's mounting (the import estimated it)"
                               if fitted else ", with the file's mounting as it is")

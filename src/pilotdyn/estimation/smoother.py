@@ -38,13 +38,13 @@ from scipy.interpolate import make_interp_spline
 from scipy.signal import butter, sosfiltfilt
 
 from ..errors import ExperimentFileError
-from ..model.kinematics import BatchKinematics
+from ..model.kinematics import BatchKinematics, skew
 from ..model.mechanism import Mechanism
-from ..model.sensors import ImuMount
+from ..model.sensors import ImuMount, sensor_placement
 from .calibration import rate_model
 from .reconstruction import IMUS, Motion, integrate_rates, sensor_point_accelerations
 
-__all__ = ["gyro_motion", "accelerometer_accelerations", "ACCELERATIONS"]
+__all__ = ["gyro_motion", "accelerometer_accelerations", "mounting_estimated", "ACCELERATIONS"]
 
 #: where :func:`gyro_motion` takes the accelerations from
 ACCELERATIONS = ("gyroscopes", "accelerometers")
@@ -161,9 +161,16 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
 
         g = gravity_vector(True) if gravity is None else np.asarray(gravity, dtype=float)
         if mounting_fit is None:
-            mounting_fit = bool((getattr(experiment, "alignment", None) or {}).get("mounting_deg"))
+            mounting_fit = mounting_estimated(experiment)
         motion = accelerometer_accelerations(mechanism, experiment, motion, g, iterations=2 if mounting_fit else 0)[0]
     return motion
+
+
+def mounting_estimated(experiment) -> bool:
+    """Whether the import estimated the sensors' mounting (``experiment.alignment`` has
+    ``mounting_deg``), so that :func:`gyro_motion`'s accelerometers fit it again in the record;
+    False for a simulated record and for a mounting the metadata states (a calibration's)."""
+    return bool((getattr(experiment, "alignment", None) or {}).get("mounting_deg"))
 
 
 #: m and rad, prior standard deviations of each component of the offset and rotation corrections
@@ -177,21 +184,10 @@ def _effective_samples(band_hz, n: int, rate: float) -> float:
 
 
 def _sensor_frame(mechanism: Mechanism, mount: ImuMount) -> tuple:
-    """The joint a sensor moves with and its placement ``(R, p)`` in that joint's frame."""
-    R, p = mount.rotation_matrix, np.asarray(mount.offset, dtype=float)
-    body = mechanism.body_placements.get(mount.segment)
-    if body is not None:                     # an .osim body frame apart from its joint's
-        Rb, pb = np.array(body.rotation), np.array(body.translation)
-        R, p = Rb @ R, Rb @ p + pb
-    return mechanism.body_joints[mount.segment], (R, p)
-
-
-def _skew_rows(x: np.ndarray) -> np.ndarray:
-    """``[x×]`` of each row, shape (n, 3, 3)."""
-    S = np.zeros(x.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -x[..., 2], x[..., 1], -x[..., 0]
-    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = x[..., 2], -x[..., 1], x[..., 0]
-    return S
+    """The joint a sensor moves with and its placement ``(R, p)`` in that joint's frame (the
+    form :meth:`pilotdyn.model.kinematics.BatchKinematics.frame_placement` takes)."""
+    joint, placement = sensor_placement(mechanism, mount)
+    return joint, (np.array(placement.rotation), np.array(placement.translation))
 
 
 def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion, gravity: np.ndarray,
@@ -287,7 +283,7 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
             e = meas - np.einsum("nij,nj->ni", J[:, :3], a_m) - kin.point_drift(pl, joint, ps, v)
             alpha = np.einsum("nij,nj->ni", J[:, 3:], a_m)
             Rb = Rs @ m.rotation_matrix.T
-            X = np.concatenate([_skew_rows(alpha) @ Rb, Rs @ _skew_rows(f)], axis=2)   # (n, 3, 6)
+            X = np.concatenate([skew(alpha) @ Rb, Rs @ skew(f)], axis=2)   # (n, 3, 6)
             Xb = sosfiltfilt(sos, X.reshape(len(t), 18), axis=0).reshape(-1, 3, 6)[inner].reshape(-1, 6)
             eb = sosfiltfilt(sos, e, axis=0)[inner].reshape(-1)
             # Gaussian prior on the corrections (what the import leaves: offsets up to a few cm,

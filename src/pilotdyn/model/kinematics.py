@@ -26,7 +26,7 @@ import pinocchio as pin
 from ..errors import ConfigurationError
 from .mechanism import Mechanism
 
-__all__ = ["BatchKinematics", "Placements", "batch_kinematics", "cross_rows", "log3", "closure_residual",
+__all__ = ["BatchKinematics", "Placements", "batch_kinematics", "cross_rows", "skew", "log3", "closure_residual",
            "closure_residuals"]
 
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
@@ -53,6 +53,24 @@ def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[..., 1] = a2 * b0 - a0 * b2
     out[..., 2] = a0 * b1 - a1 * b0
     return out
+
+
+def skew(x: np.ndarray) -> np.ndarray:
+    """The cross-product matrix ``[x×]`` (``[x×] y = x × y``) of a 3-vector or of each row of a stack.
+
+    Parameters
+    ----------
+    x : ndarray of shape (..., 3)
+
+    Returns
+    -------
+    ndarray of shape (..., 3, 3)
+    """
+    x = np.asarray(x, dtype=float)
+    S = np.zeros(x.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -x[..., 2], x[..., 1], -x[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = x[..., 2], -x[..., 1], x[..., 0]
+    return S
 
 
 def _skew_vee(M: np.ndarray) -> np.ndarray:

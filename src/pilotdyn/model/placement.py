@@ -53,6 +53,7 @@ import pinocchio as pin
 from ..errors import ConfigurationError
 from ..toml_text import toml_value
 from .cockpit_full import FullCockpit
+from .kinematics import skew
 from .mechanism import GRIP_ANGLE
 from .pilot import PilotModel
 
@@ -135,10 +136,6 @@ def _spring_vector(pilot: PilotModel) -> np.ndarray:
         kind = joint.split("_", 1)[1] if joint.startswith(("left_", "right_")) else joint
         k[i] = DUMMY_SPRINGS[kind]
     return k
-
-
-def _skew(v):
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 _SEAT_KEYS = ("ischia_pan", "ischia_y", "left_thigh_underside", "right_thigh_underside", "buttock", "upper_back")
@@ -251,7 +248,7 @@ class _Targets:
         add(value("left_grip", pos("left_grip"), self.H), None if Jg is None else Jg[:3])
         X = rot("left_hand") @ self.handle_in_hand
         res, goal = axis("left_hand_x", X, self.a)
-        add(res, None if Jh is None else _skew(goal) @ _skew(X) @ Jh[3:])
+        add(res, None if Jh is None else skew(goal) @ skew(X) @ Jh[3:])
         u = -rot("left_hand")[:, 2]
         xf = -rot("left_forearm")[:, 2]
         c = np.cross(self.a, xf)
@@ -262,14 +259,14 @@ class _Targets:
         add(value("right_grip", pos("right_grip"), self.G), None if Jg is None else Jg[:3])
         X = rot("right_hand")[:, 0]
         res, goal = axis("right_hand_x", X, self.s_axis)
-        add(res, None if Jh is None else _skew(goal) @ _skew(X) @ Jh[3:])
+        add(res, None if Jh is None else skew(goal) @ skew(X) @ Jh[3:])
         # pedals
         for side in ("left", "right"):
             Jp, Jft = jac(f"{side}_ball"), jac(f"{side}_foot")
             add(value(f"{side}_ball", pos(f"{side}_ball"), self.P[side]), None if Jp is None else Jp[:3])
             Z = rot(f"{side}_foot")[:, 2]
             res, goal = axis(f"{side}_sole", Z, self.n_ped)
-            add(res, None if Jft is None else _skew(goal) @ _skew(Z) @ Jft[3:])
+            add(res, None if Jft is None else skew(goal) @ skew(Z) @ Jft[3:])
         return np.array(r), (np.array(J) if jacobian else None)
 
     def errors(self, q) -> dict:

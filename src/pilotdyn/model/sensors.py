@@ -27,7 +27,7 @@ from ..errors import ConfigurationError, ScenarioError
 from .kinematics import BatchKinematics
 from .mechanism import Mechanism
 
-__all__ = ["ImuMount", "ImuChannels", "add_imu_frames", "imu_channels", "default_mounts",
+__all__ = ["ImuMount", "ImuChannels", "add_imu_frames", "sensor_placement", "imu_channels", "default_mounts",
            "quaternion_wxyz", "rotation_vector_of", "SEGMENTS"]
 
 SEGMENTS = ("upper_arm", "forearm", "hand")
@@ -170,20 +170,45 @@ def add_imu_frames(mechanism: Mechanism, mounts) -> dict:
     model = mechanism.model
     ids = {}
     for mount in mounts:
-        if mount.segment not in mechanism.body_joints:
-            raise ConfigurationError(
-                f"sensor {mount.name!r} is mounted on body {mount.segment!r}, which the arm model does not "
-                f"have (bodies: {', '.join(mechanism.body_joints)})")
-        jid = mechanism.body_joints[mount.segment]
+        jid, placement = sensor_placement(mechanism, mount)
         name = f"imu_{mount.name}"
         if model.existFrame(name):
             ids[mount.name] = model.getFrameId(name)
             continue
-        placement = pin.SE3(mount.rotation_matrix, mount.offset)
-        if mount.segment in mechanism.body_placements:  # a body frame apart from its joint's (.osim)
-            placement = mechanism.body_placements[mount.segment] * placement
         ids[mount.name] = model.addFrame(pin.Frame(name, jid, placement, pin.FrameType.SENSOR))
     return ids
+
+
+def sensor_placement(mechanism: Mechanism, mount: ImuMount) -> tuple:
+    """The joint a sensor moves with and the sensor frame's placement in that joint's frame.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    mount : ImuMount
+        Its ``offset`` (m) and ``rotation`` are in the segment's body frame
+        (``Mechanism.body_placements``, else the joint frame).
+
+    Returns
+    -------
+    joint : int
+        Pinocchio joint id.
+    placement : pinocchio.SE3
+        Sensor axes and origin (m) in the joint's frame.
+
+    Raises
+    ------
+    ConfigurationError
+        If the mount names a body the mechanism does not have.
+    """
+    if mount.segment not in mechanism.body_joints:
+        raise ConfigurationError(
+            f"sensor {mount.name!r} is mounted on body {mount.segment!r}, which the arm model does not "
+            f"have (bodies: {', '.join(mechanism.body_joints)})")
+    placement = pin.SE3(mount.rotation_matrix, np.asarray(mount.offset, dtype=float))
+    if mount.segment in mechanism.body_placements:  # a body frame apart from its joint's (.osim)
+        placement = mechanism.body_placements[mount.segment] * placement
+    return mechanism.body_joints[mount.segment], placement
 
 
 def quaternion_wxyz(rotations: np.ndarray, orthonormal: bool = False) -> np.ndarray:

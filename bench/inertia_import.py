@@ -124,15 +124,20 @@ def diagnose(h5, m5, ftrue):
         keep = np.sqrt(np.mean(ref**2, 0)) > 1e-9
         print(f"    {k:2s}: " + " ".join(f"{x:.3f}" for x in rms[keep]))
     prior = prior_stderr(0.10)
-    for name, swap in (("truth", ""), ("gyro", "q v a sa"), ("gyro q", "q"), ("gyro v", "v"), ("gyro a", "a"),
-                       ("gyro seat acceleration", "sa"), ("gyro q v a, truth seat", "q v a")):
-        parts = {k: (gyro if k in swap.split() else truth)[k] for k in truth}
+
+    def score(name, parts):
+        """The combinations identified on the motion ``parts`` (q, v, a, sa): how far each with
+        s >= 1 misses the truth, in posterior standard errors."""
         m = replace(gm, time=gm.time[ok], q=parts["q"], v=parts["v"], a=parts["a"], seat_acceleration=parts["sa"])
         c = identify_power_balance(mech, m, "lvi-bias", g, preload="equilibrium", inertia=prior).inertia.combinations
         z = np.abs(c.values - c.directions @ ((ftrue - 1) / prior)) / c.stderr
         det = c.singular_values >= 1.0
         print(f"    {name:24s} {int(det.sum())} with s >= 1, |error|/posterior stderr " +
               " ".join(f"{x:.1f}" for x in z[det]))
+
+    for name, swap in (("truth", ""), ("gyro", "q v a sa"), ("gyro q", "q"), ("gyro v", "v"), ("gyro a", "a"),
+                       ("gyro seat acceleration", "sa"), ("gyro q v a, truth seat", "q v a")):
+        score(name, {k: (gyro if k in swap.split() else truth)[k] for k in truth})
     # the gyro motion with its accelerations from the accelerometers (smoother's option)
     from pilotdyn.estimation.smoother import gyro_motion
 
@@ -142,13 +147,7 @@ def diagnose(h5, m5, ftrue):
     print("    a from the accelerometers: " + " ".join(
         f"{x:.3f}" for x in np.sqrt(np.mean(d**2, 0)) / np.sqrt(np.mean(truth["a"]**2, 0))))
     for name, src in (("accelerometer a only", {"a": acc}), ("gyro, accelerometer a", {k: acc for k in acc})):
-        parts = {k: src.get(k, truth)[k] for k in truth}
-        m = replace(gm, time=gm.time[ok], q=parts["q"], v=parts["v"], a=parts["a"], seat_acceleration=parts["sa"])
-        c = identify_power_balance(mech, m, "lvi-bias", g, preload="equilibrium", inertia=prior).inertia.combinations
-        z = np.abs(c.values - c.directions @ ((ftrue - 1) / prior)) / c.stderr
-        det = c.singular_values >= 1.0
-        print(f"    {name:24s} {int(det.sum())} with s >= 1, |error|/posterior stderr " +
-              " ".join(f"{x:.1f}" for x in z[det]))
+        score(name, {k: src.get(k, truth)[k] for k in truth})
 
 
 def coverage(rows, key, det):

@@ -65,17 +65,17 @@ def alignment_summary(records):
 
     mount = [v for r in records for v in r["mounting"].values()]
     errs = np.array([v["error_deg"] for v in mount])
-    uncs = [v["uncertainty_deg"] for v in mount]
-    uncs = np.array(uncs, dtype=float) if all(u is not None for u in uncs) else uncs
+    stated = any(v["uncertainty_deg"] is None for v in mount)   # alignment.mounting = "metadata": not estimated
     clock = np.array([r["clock"]["error_ms"] for r in records])
     cse = np.array([r["clock"]["stderr_ms"] for r in records])
     lines = [f"{len(records)} seeds, {len(mount)} mounting estimates.", "",
              "| estimate | mean abs error | largest | mean 1 sigma | covered (95 % claimed) | test |",
              "|---|---|---|---|---|---|"]
-    if any(u is None for u in uncs):       # stated by a calibration (alignment.mounting = "metadata")
+    if stated:
         lines.append(f"| mounting rotation as the metadata states it (not estimated) | {errs.mean():.2f} deg "
                      f"| {errs.max():.2f} deg | | | |")
     else:
+        uncs = np.array([v["uncertainty_deg"] for v in mount])
         lines.append(f"| mounting rotation, magnitude (old test) | {errs.mean():.2f} deg | {errs.max():.2f} deg "
                      f"| {uncs.mean():.2f} deg (largest axis) | {np.mean(errs <= Z95 * uncs) * 100:.0f} % "
                      f"| \|e\| <= 1.96 sigma_max (not a 3-D bound) |")

@@ -240,11 +240,12 @@ def accelerometers(b: Bench, names, seeds):
 
             def acc(mounts=None, iterations=0):
                 e = exp if mounts is None else replace(exp, mounts=mounts)
-                return b.error(mech, accelerometer_accelerations(mech, e, motion, b.gravity, iterations=iterations)[0])
+                return accelerometer_accelerations(mech, e, motion, b.gravity, iterations=iterations)
+
             rows.setdefault("the gyroscopes (the plain route)", []).append(b.error(mech, motion))
-            rows.setdefault("the accelerometers, true mounting", []).append(acc())
+            a_acc = acc()[0].a
+            rows.setdefault("the accelerometers, true mounting", []).append(b.error(mech, replace(motion, a=a_acc)))
             q_true, _, a_true, _ = b.truth_on(exp.time)
-            a_acc = accelerometer_accelerations(mech, exp, motion, b.gravity, iterations=0)[0].a
             band = butter(4, [0.2, 10.0], btype="bandpass", fs=exp.sample_rate, output="sos")
             inner = slice(int(6 * exp.sample_rate), -int(2 * exp.sample_rate))    # after the rest, off the ends
             for label, a_est in (("gyroscopes", motion.a), ("accelerometers", a_acc)):
@@ -259,17 +260,20 @@ def accelerometers(b: Bench, names, seeds):
             for mm in offsets_mm:
                 moved = tuple(ImuMount(m.name, m.segment, np.asarray(m.offset) + 1e-3 * mm * unit(rng), m.rotation)
                               for m in exp.mounts)
-                rows.setdefault(f"the accelerometers, true mounting, offset {mm:g} mm off", []).append(acc(moved))
+                rows.setdefault(f"the accelerometers, true mounting, offset {mm:g} mm off", []).append(
+                    b.error(mech, acc(moved)[0]))
             for deg in rotations_deg:
                 moved = tuple(ImuMount(m.name, m.segment, m.offset, (Rotation.from_rotvec(m.rotation) * Rotation.from_rotvec(
                     np.radians(deg) * unit(rng))).as_rotvec()) for m in exp.mounts)
-                rows.setdefault(f"the accelerometers, true mounting, rotation {deg:g} deg off", []).append(acc(moved))
+                rows.setdefault(f"the accelerometers, true mounting, rotation {deg:g} deg off", []).append(
+                    b.error(mech, acc(moved)[0]))
             folder = b.variant(fam, s, clock=True)
             mech, exp, motion, _ = b.motion(folder)
-            rows.setdefault("the accelerometers, the import's mounting", []).append(acc())
-            rows.setdefault("the accelerometers, the import's mounting + in-record fit", []).append(acc(iterations=2))
+            rows.setdefault("the accelerometers, the import's mounting", []).append(b.error(mech, acc()[0]))
+            fitted_motion, fitted = acc(iterations=2)
+            rows.setdefault("the accelerometers, the import's mounting + in-record fit", []).append(
+                b.error(mech, fitted_motion))
             truth = json.loads((folder / "truth.json").read_text())["sensors"]
-            fitted = accelerometer_accelerations(mech, exp, motion, b.gravity, iterations=2)[1]
             for label, mounts in (("import", exp.mounts), ("fit", fitted)):
                 for m in mounts:
                     t = truth[m.name]

@@ -26,6 +26,11 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   (the smoothed rates kept) or the grip coordinate held below 0.15 Hz instead of 0.05 Hz, and
   the import's own mountings with and without the in-record
   mounting fit;
+* ``lowpass``: the gyro motion with its rates low-passed at 25 Hz before differentiation (the
+  smoother's default until 2026-12-24) against the default, the import's anti-alias cut-off
+  (``--families``, default ``gyro-noise,realistic``; true clock);
+* ``collective-sensor``: ``realistic`` with the collective sensor of ``COLLECTIVE_SENSORS``
+  (bits, noise), imported as it is, through the plain route: what the off-diagonal needs of it;
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
   errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
@@ -76,9 +81,17 @@ _IND = [COORDINATES.index(c) for c in REDUCED_COORDINATES]
 Z95 = 1.959963984540054
 
 
+#: collective sensors of the ``collective-sensor`` mode: (bits over the 60 deg range, RMS noise deg)
+COLLECTIVE_SENSORS = ((12, 0.005), (14, 0.0015), (16, 0.0005), (18, 0.00015), (0, 0.0))
+
+
 def imperfections(family):
     """``perfect`` with one family's fields at their ``realistic`` values, or ``realistic``
-    with one family's at their ``perfect`` values (``all-but-FAMILY``)."""
+    with one family's at their ``perfect`` values (``all-but-FAMILY``), or ``realistic`` with
+    another collective sensor (``realistic-collective-BITS-NOISEDEG``)."""
+    if family.startswith("realistic-collective-"):
+        bits, noise = family[len("realistic-collective-"):].split("-")
+        return replace(REALISTIC, collective_bits=int(bits), collective_noise_deg=float(noise))
     if family.startswith("all-but-"):
         return replace(REALISTIC, **{k: getattr(PERFECT, k) for k in FAMILIES[family[8:]]})
     spec = FAMILIES[family]
@@ -294,6 +307,50 @@ def accelerometers(b: Bench, names, seeds):
                   f"(largest {e[:, 1].max():.2f})")
 
 
+def lowpass(b: Bench, names, seeds):
+    """The gyro motion with its rates low-passed at 25 Hz before they are differentiated (the
+    smoother's old default) and at the default (the import's anti-alias cut-off), true clock;
+    and the error of the collective's acceleration in the band the 25 Hz filter cuts."""
+    from scipy.signal import butter, sosfiltfilt
+
+    from pilotdyn.estimation.smoother import gyro_motion
+
+    print(_header("true clock; rates low-passed at (mean ± SD over seeds)"))
+    col = COORDINATES.index("collective")
+    for fam in names:
+        rows, band = {}, {}
+        for s in seeds:
+            mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True))
+            _, _, a_true, _ = b.truth_on(exp.time)
+            sos = butter(4, [15.0, 25.0], btype="bandpass", fs=exp.sample_rate, output="sos")
+            inner = slice(int(6 * exp.sample_rate), -int(2 * exp.sample_rate))
+            for label, m in (("25 Hz (before)", gyro_motion(mech, exp, lowpass_hz=25.0)),
+                             (f"{0.4 * exp.sample_rate:g} Hz (default)", motion)):
+                rows.setdefault(label, []).append(b.error(mech, m))
+                e = sosfiltfilt(sos, m.a[:, col] - a_true[:, col])[inner]
+                t = sosfiltfilt(sos, a_true[:, col])[inner]
+                band.setdefault(label, []).append(np.sqrt(np.mean(e**2)) / np.sqrt(np.mean(t**2)))
+        for k, e in rows.items():
+            print(_row(f"{fam}: {k}", e), flush=True)
+        for k, e in band.items():
+            print(f"\n{fam}, {k}: 15-25 Hz error of the collective's acceleration, {100 * np.mean(e):.1f} % "
+                  "of its motion in that band (mean over seeds)")
+
+
+def collective_sensor(b: Bench, seeds):
+    """``realistic`` with better collective sensors (``COLLECTIVE_SENSORS``), imported as they
+    are (the clock offset estimated), through the plain route."""
+    print(_header("realistic, collective sensor (bits over 60°, noise °)"))
+    for bits, noise in COLLECTIVE_SENSORS:
+        fam = f"realistic-collective-{bits}-{noise:g}"
+        errs = []
+        for s in seeds:
+            mech, _, motion, _ = b.motion(b.exported(fam, s))
+            errs.append(b.error(mech, motion))
+        label = "not quantised, no noise" if bits == 0 else f"{bits} bits, {noise:g}°"
+        print(_row(label, errs), flush=True)
+
+
 def measured(folder: Path):
     """Each entry over the seeds of bench/measured.py's records (RESULT.json of the plain route)."""
     res = sorted(folder.glob("seed*/R-plain.json"), key=lambda p: int(p.parent.name[4:]))
@@ -334,7 +391,8 @@ def measured(folder: Path):
 
 def cli():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("mode", choices=("families", "oracle", "swap", "shift", "accelerometers", "measured"))
+    p.add_argument("mode", choices=("families", "oracle", "swap", "shift", "accelerometers", "lowpass",
+                                    "collective-sensor", "measured"))
     p.add_argument("folder", nargs="?", help="measured: bench/measured.py's output folder")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--first-seed", type=int, default=0)
@@ -356,6 +414,10 @@ def cli():
         swap(b, names, seeds, a.swaps.split(","))
     elif a.mode == "accelerometers":
         accelerometers(b, names, seeds)
+    elif a.mode == "lowpass":
+        lowpass(b, names if a.families else ["gyro-noise", "realistic"], seeds)
+    elif a.mode == "collective-sensor":
+        collective_sensor(b, seeds)
     else:
         shift(b, names, seeds)
 

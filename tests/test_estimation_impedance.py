@@ -84,6 +84,53 @@ def test_impedance_from_the_exact_motion(table6_short):
     assert abs(d["error_percent"]["collective"]["stiffness"]) < 0.5
 
 
+def test_band_limited_equations_leave_the_impedance_and_remove_the_noise_above_the_band(table6_short):
+    """Every term of the equations low-passed alike leaves the unknowns where they were (the
+    exact motion: the same impedance within 0.3 % of each entry's scale), while the noise the
+    differentiated accelerations carry above the excitation goes: the derivative of white
+    noise (a differentiated rate's, growing with frequency up to the anti-alias cut-off at 0.4
+    times the sample rate), of the accelerations' RMS, scatters the entries; band-limited at
+    the excitation's band the fit sees the residual of the band only (the two equations'
+    weights are the inverse of their residual RMS) and the entries scatter less."""
+    from dataclasses import replace
+
+    from scipy.signal import butter, sosfiltfilt
+
+    from pilotdyn.estimation.smoother import excitation_band
+
+    s, exp = table6_short
+    mech = mechanism_of(s)
+    exact = motion_from_truth(exp)
+    band = excitation_band(exact.time, exact.seat_acceleration)
+    assert 18.0 < band < 30.0                               # a 0.2-10 Hz displacement: ~24 Hz of acceleration
+    whole = identify_impedance(mech, exact, order="first")
+    banded = identify_impedance(mech, exact, order="first", band_hz=band)
+    for key in ("stiffness", "damping"):
+        a, b = getattr(whole, key), getattr(banded, key)
+        assert np.max(np.abs(a - b)) < 3e-3 * np.max(np.abs(a)), key
+    # the motion's own band is the default
+    assert np.allclose(identify_impedance(mech, replace(exact, band_hz=band), order="first").stiffness,
+                       banded.stiffness)
+    rng = np.random.default_rng(3)
+    sos = butter(4, 0.4 * exp.sample_rate, fs=exp.sample_rate, output="sos")
+    spread = {None: [], band: []}
+    residual = {None: [], band: []}
+    for _ in range(3):
+        noise = np.gradient(sosfiltfilt(sos, rng.standard_normal(exact.a.shape), axis=0), axis=0)
+        noise *= np.sqrt(np.mean(exact.a**2, axis=0)) / np.sqrt(np.mean(noise**2, axis=0))
+        noisy = replace(exact, a=exact.a + noise)
+        for b in spread:
+            imp = identify_impedance(mech, noisy, order="first", band_hz=b)
+            residual[b].append(imp.residual_rms)
+            spread[b].append(np.r_[(imp.stiffness - whole.stiffness).ravel() / np.max(np.abs(whole.stiffness)),
+                                   (imp.damping - whole.damping).ravel() / np.max(np.abs(whole.damping))])
+    rms = {b: float(np.sqrt(np.mean(np.square(v)))) for b, v in spread.items()}
+    assert rms[band] < 0.85 * rms[None], rms
+    assert np.all(np.mean(residual[band], axis=0) < 0.5 * np.mean(residual[None], axis=0)), residual
+    with pytest.raises(Exception, match="impedance band must be between 0 and"):
+        identify_impedance(mech, exact, band_hz=0.6 * exp.sample_rate)
+
+
 def test_impedance_within_2_percent_at_low_noise_where_the_joint_law_fails():
     """lvo-bias under gravity, every channel noisy at `low`, 12 s of xyz: the 6 + 6 joint values
     are not determined, the 3 + 3 reduced ones are (instrumental variables)."""

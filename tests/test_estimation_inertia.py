@@ -276,8 +276,9 @@ def test_imported_record_calls_determined_only_what_it_covers(tmp_path):
             yield c, float(v @ ((f_true - 1) / prior))
 
     # the defect: combinations the fit determines (s >= 1) missed by its posterior intervals
+    # (two of them before the gyro motion's accelerations kept their 15-25 Hz content, one since)
     missed = [abs(c["value"] - t) / c["posterior_stderr"] for c, t in rows(runs[3]) if c["singular_value"] >= 1]
-    assert len(missed) >= 2 and max(missed) > 5.0, missed
+    assert len(missed) >= 1 and max(missed) > 5.0, missed
     # with the chain's error: every interval covers, and so every one called determined
     for c, t in rows(runs[3]):
         se = c.get("stderr", c["posterior_stderr"])

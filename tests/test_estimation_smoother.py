@@ -25,14 +25,29 @@ def _rel_rms(got, true, mid=slice(300, -300)):
     return np.sqrt(np.mean((got[mid] - true[mid]) ** 2)) / np.sqrt(np.mean(true[mid] ** 2))
 
 
+def _with_gyro_noise(exp, seed=0, density_dps=0.05):
+    """The record with white gyroscope noise of the MTx's density (deg/s/sqrt(Hz)) added."""
+    rng = np.random.default_rng(seed)
+    sigma = np.radians(density_dps) * np.sqrt(0.5 * exp.sample_rate)
+    imus = {k: replace(v, angular_velocity=v.angular_velocity + rng.normal(0.0, sigma, v.angular_velocity.shape))
+            for k, v in exp.imus.items()}
+    return replace(exp, imus=imus)
+
+
 def test_exact_accelerometers_give_the_simulated_accelerations(record):
     exp, mech, g, motion = record
     acc, mounts = accelerometer_accelerations(mech, exp, motion, g, iterations=0)
     assert mounts == tuple(sorted(exp.mounts, key=lambda m: ("upper_arm", "forearm").index(m.name)))
     err = _rel_rms(acc.a, exp.truth.a)
     assert err < 2e-3, err                               # the linearised rate model's second order only
-    assert err < 0.5 * _rel_rms(motion.a, exp.truth.a)   # better than the differentiated rates
+    assert _rel_rms(motion.a, exp.truth.a) < 2e-3        # so are the differentiated exact rates
     assert acc.source == "gyro+rates+acc" and acc.fit_rms["accelerometer"] < 1e-3
+    # with the gyroscopes' white noise, whose derivative grows with frequency, the
+    # accelerometers' accelerations are the better ones
+    noisy = _with_gyro_noise(exp)
+    gyro = gyro_motion(mech, noisy)
+    acc_noisy, _ = accelerometer_accelerations(mech, noisy, gyro, g, iterations=0)
+    assert _rel_rms(acc_noisy.a, exp.truth.a) < 0.5 * _rel_rms(gyro.a, exp.truth.a)
 
 
 def test_mounting_fit_recovers_a_wrong_offset_and_rotation(record):
@@ -67,11 +82,34 @@ def test_the_route_option_carries_the_accelerometers(record):
     from pilotdyn.estimation.route import choose_route, route_motion
 
     exp, mech, g, motion = record
+    noisy = _with_gyro_noise(exp, seed=1)
     err = {}
     for acc in ("gyroscopes", "accelerometers"):
-        m = route_motion(mech, exp, choose_route(exp, "lvi-bias", motion="gyro", accelerations=acc), g)
+        m = route_motion(mech, noisy, choose_route(noisy, "lvi-bias", motion="gyro", accelerations=acc), g)
         err[acc] = _rel_rms(m.a, exp.truth.a)
     assert err["accelerometers"] < 0.5 * err["gyroscopes"], err
+
+
+def test_the_rates_are_not_low_passed_inside_the_motions_band(record):
+    """The default low-pass before differentiation is the anti-alias one (0.4 times the sample
+    rate): a 25 Hz cut removed part of the motion's 15-25 Hz content, a distortion correlated
+    with the motion that biased the impedance's off-diagonal (docs/measured.md)."""
+    from scipy.signal import butter, sosfiltfilt
+
+    from pilotdyn.model.mechanism import COORDINATES
+
+    exp, mech, g, motion = record
+    col = COORDINATES.index("collective")
+    sos = butter(4, [15.0, 25.0], btype="bandpass", fs=exp.sample_rate, output="sos")
+
+    def band_error(m):
+        e = sosfiltfilt(sos, m.a[:, col] - exp.truth.a[:, col])[300:-300]
+        return np.sqrt(np.mean(e**2)) / np.sqrt(np.mean(sosfiltfilt(sos, exp.truth.a[:, col])[300:-300] ** 2))
+
+    assert band_error(motion) < 0.01
+    assert band_error(gyro_motion(mech, exp, lowpass_hz=25.0)) > 0.05
+    # the motion carries its band: the seat excitation's (table6: a 0.2-10 Hz displacement)
+    assert 18.0 < motion.band_hz < 30.0
 
 
 def test_reconstruct_command_writes_the_accelerometer_motion(record, tmp_path, capsys):

@@ -93,3 +93,22 @@ def test_the_motion_file_refuses_another_experiment(files, tmp_path, capsys):
                  "-o", str(out)]) == 2
     assert "none.h5: no such file" in capsys.readouterr().err
     assert np.isfinite(read_motion(files / "m.h5").q).all()
+
+
+def test_the_motion_file_keeps_the_band_of_its_accelerations(files, tmp_path):
+    """A gyroscope motion's ``band_hz`` (where its accelerations are measured) is written and
+    read back; a file whose band is not below half the sample rate is refused by name."""
+    import h5py
+    from dataclasses import replace
+
+    from pilotdyn.io.hdf5 import write_motion
+
+    m = read_motion(files / "m.h5")
+    assert m.band_hz is None                                 # the kinematic reconstruction has none
+    out = tmp_path / "banded.h5"
+    write_motion(out, replace(m, band_hz=23.5))
+    assert read_motion(out).band_hz == 23.5
+    with h5py.File(out, "r+") as f:
+        f.attrs["band_hz"] = 80.0                            # the record is at 100 Hz
+    with pytest.raises(MotionFileError, match="banded.h5: attribute 'band_hz' must be between 0 and half"):
+        read_motion(out)

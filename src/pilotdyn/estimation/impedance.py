@@ -273,6 +273,8 @@ class Impedance:
         ``(K11, K12, K22, R11, R12, R22)`` per unit coefficient of each extra column added to the
         projected forces, the final fit's weights and instruments held (the fit is linear in
         the forces then; :mod:`pilotdyn.estimation.inertia`).
+    band_hz : float, optional
+        Hz, the low-pass every term of the equations went through (None: the whole band).
     """
 
     stiffness: np.ndarray
@@ -288,6 +290,7 @@ class Impedance:
     method: str = "reduced-equations"
     covariance: np.ndarray | None = None
     response: np.ndarray | None = None
+    band_hz: float | None = None
 
     def to_dict(self, mechanism: Mechanism | None = None, imposed: JointLaw | None = None,
                 gravity: np.ndarray | None = None, law: JointLaw | None = None) -> dict:
@@ -323,7 +326,8 @@ class Impedance:
                "mass": self.mass.tolist(), "static": self.static.tolist(),
                "collective": dict(self.collective),
                "residual_rms": self.residual_rms.tolist(),
-               "condition_number": self.condition_number, "n_samples": self.n_samples}
+               "condition_number": self.condition_number, "n_samples": self.n_samples,
+               "band_hz": self.band_hz}
         if law is not None and mechanism is not None:
             Kl, Rl, _ = impedance_of_law(mechanism, law, gravity)
             out["from_law"] = {"stiffness": Kl.tolist(), "damping": Rl.tolist()}
@@ -454,7 +458,7 @@ def seat_acceleration_from_position(time: np.ndarray, position: np.ndarray, wind
 def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
                        estimator: str = "iv", progress=None, extra=None, forces=None,
                        instrument_input: np.ndarray | None = None, order: str = "auto",
-                       covariance: str = "iv") -> Impedance:
+                       covariance: str = "iv", band_hz: float | None = None) -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     The fit with the second-order terms (cubic potential, configuration-dependent damping) is
@@ -497,6 +501,13 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
         coloured residuals of a reconstructed motion (the several-record estimator's, with 30
         blocks: with the IV correlation the stack's reduced chi-square on clean records of the
         female case averaged 2.2 and called 6 of 20 inconsistent, with it 0.95 and none).
+    band_hz : float, optional
+        Hz: the projected forces, the regressors and the instruments all low-passed alike at
+        this frequency (zero phase, 4th order; the equations are linear in the unknowns, so
+        this leaves them unchanged and removes the noise of the differentiated accelerations
+        above the excitation), 0.5 s dropped at either end. Default: ``motion.band_hz`` (the
+        gyroscope motion's: the seat excitation's band, :func:`pilotdyn.estimation.smoother.excitation_band`),
+        none for a motion without one.
     order : {'auto', 'second', 'first'}
         ``auto``: the rule above; ``second`` / ``first``: that fit (the several-record
         estimator takes the first-order one on noisy records: the second-order regressors,
@@ -507,6 +518,8 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
     -------
     Impedance
     """
+    if band_hz is None:
+        band_hz = getattr(motion, "band_hz", None)
     if order not in ("auto", "second", "first"):
         raise PilotdynError(f"impedance order must be 'auto', 'second' or 'first', got {order!r}")
     if covariance not in ("iv", "jackknife"):
@@ -515,15 +528,15 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
     forces = {} if forces is None else {"f": np.asarray(forces, dtype=float)}
     if order == "second":
         return _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces, extra,
-                                   instrument_input, covariance)
+                                   instrument_input, covariance, band_hz)
     linear = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, 8, forces, extra,
-                                 instrument_input, covariance)
+                                 instrument_input, covariance, band_hz)
     if order == "first":
         from dataclasses import replace
 
         return replace(linear, method=linear.method + "-linear")
     full = _identify_impedance(mechanism, motion, trim, blocks, estimator, progress, NU, forces, extra,
-                               instrument_input, covariance)
+                               instrument_input, covariance, band_hz)
     se_full = np.r_[full.stiffness_stderr.ravel(), full.damping_stderr.ravel()]
     se_lin = np.r_[linear.stiffness_stderr.ravel(), linear.damping_stderr.ravel()]
     if np.all(np.isfinite(se_full)) and np.all(se_full <= 3.0 * se_lin):
@@ -536,7 +549,7 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
 def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
                         estimator: str = "iv", progress=None, nu: int = NU, forces=None,
                         extra=None, instrument_input: np.ndarray | None = None,
-                        covariance: str = "iv") -> Impedance:
+                        covariance: str = "iv", band_hz: float | None = None) -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     Parameters
@@ -572,6 +585,8 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
         m/s^2, the seat acceleration driving the instruments (default the motion's).
     covariance : {'iv', 'jackknife'}
         The correlation of the returned covariance (:func:`identify_impedance`).
+    band_hz : float, optional
+        Hz, the low-pass applied alike to every term of the equations (:func:`identify_impedance`).
 
     Returns
     -------
@@ -596,8 +611,12 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
         if forces is not None:
             forces["f"] = f
     z, zd = q[:, _IND], v[:, _IND]
-    X = _design(z, zd).reshape(2, n, NU)[:, :, :nu]
-    y = f.T                                                         # (2, n)
+    band = _equation_filter(motion.time, band_hz)
+    X = band(_design(z, zd).reshape(2, n, NU)[:, :, :nu])
+    y = band(f.T[:, :, None])[:, :, 0]                              # (2, n)
+    if extra is not None:
+        extra = band(np.asarray(extra, dtype=float))
+    n = y.shape[1]
     data = mechanism.model.createData()
     q0 = mechanism.q0()
     Nz = tangent_map(mechanism, q0)
@@ -624,7 +643,7 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
                                          else instrument_input)
             if sim is None:                                          # unstable first estimate: keep LS
                 break
-            Zi = _design(sim[0][keep], sim[1][keep]).reshape(2, n, NU)[:, :, :nu]
+            Zi = band(_design(sim[0][keep], sim[1][keep]).reshape(2, -1, NU)[:, :, :nu])
             method = "reduced-equations-iv"
     rw = (resid * w_used[:, None]).reshape(-1)
     sigma2 = float(rw @ rw) / max(2 * n - nu, 1)
@@ -670,8 +689,31 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
                                  "meaning": "quasi-static moment about the hinge per collective rotation, "
                                             "the hand free to turn on the handle (grip condensed out)"},
                      residual_rms=rms, condition_number=float(np.linalg.cond(Xs)), n_samples=n,
-                     method=method, response=response,
+                     method=method, response=response, band_hz=band_hz,
                      covariance=_scaled_covariance((cov_jack if covariance == "jackknife" else cov)[2:8, 2:8], se[2:8]))
+
+
+def _equation_filter(time: np.ndarray, band_hz: float | None):
+    """The filter applied alike to the projected forces, the regressors and the instruments
+    (``band_hz``: a zero-phase 4th-order Butterworth low-pass; the fit's equations are linear
+    in the unknowns, so filtering every term of them leaves the unknowns unchanged while it
+    removes the noise the differentiated accelerations carry above the band), and the samples
+    within 0.5 s of either end dropped (the filter's start and end). ``None``: the identity.
+    Applied on axis 1 of arrays of shape (2, n, m)."""
+    if band_hz is None:
+        return lambda x: x
+    from scipy.signal import butter, sosfiltfilt
+
+    rate = 1.0 / float(np.median(np.diff(time)))
+    if not 0.0 < band_hz < 0.5 * rate:
+        raise PilotdynError(f"impedance band must be between 0 and {0.5 * rate:g} Hz (half the sample rate), "
+                            f"got {band_hz}")
+    sos = butter(4, band_hz, fs=rate, output="sos")
+    edge = int(round(0.5 * rate))
+
+    def band(x):
+        return sosfiltfilt(sos, x, axis=1)[:, edge:x.shape[1] - edge]
+    return band
 
 
 def _scaled_covariance(cov: np.ndarray, se: np.ndarray) -> np.ndarray:
@@ -698,8 +740,10 @@ def format_impedance(entry: dict, indent: str = "  ") -> str:
         Lines joined by newlines, no trailing newline.
     """
     names = entry["coordinates"]
+    band = entry.get("band_hz")
     lines = [f"{indent}impedance at the reference posture on z = ({', '.join(names)}), "
-             f"method {entry['method']}, condition number {entry['condition_number']:.3g}:"]
+             f"method {entry['method']}" + (f" (equations low-passed at {band:.3g} Hz)" if band else "")
+             + f", condition number {entry['condition_number']:.3g}:"]
     err = entry.get("error_percent")
     for key, sym, unit in (("stiffness", "K", "N m/rad"), ("damping", "R", "N m s/rad")):
         for i, j in ((0, 0), (0, 1), (1, 1)):

@@ -65,6 +65,12 @@ class Motion:
         ``kinematic``, ``truth``, ``direct``.
     fit_rms : dict
         RMS residual of each group of driving constraints (m, rad, rad/s, m/s^2).
+    band_hz : float, optional
+        Hz, the upper edge of the band the accelerations are measured in, when they come from
+        differentiated sensor signals whose noise grows above it (the gyroscope smoother's
+        motion, :func:`pilotdyn.estimation.smoother.gyro_motion`): the impedance fit
+        band-limits its equations to it (:func:`pilotdyn.estimation.impedance.identify_impedance`).
+        None (a reconstructed or simulated motion): the whole record's band.
     """
 
     time: np.ndarray
@@ -74,6 +80,7 @@ class Motion:
     seat_acceleration: np.ndarray
     source: str
     fit_rms: dict
+    band_hz: float | None = None
 
 
 @dataclass(frozen=True)
@@ -717,4 +724,4 @@ def integrate_rates(mechanism: Mechanism, motion: Motion, crossover_hz: float) -
         A[k] = motion.a[k] - J.T @ np.linalg.solve(J @ J.T, r)
         Q[k], V[k] = q, v
     return Motion(time=t, q=Q, v=V, a=A, seat_acceleration=motion.seat_acceleration,
-                  source=motion.source + "+rates", fit_rms=dict(motion.fit_rms))
+                  source=motion.source + "+rates", fit_rms=dict(motion.fit_rms), band_hz=motion.band_hz)

@@ -11,7 +11,7 @@ without those errors. About ``q0`` the velocities are linear in the two independ
 least-squares solution of the 7 equations (weights: each channel's white-noise level,
 measured above the excitation band); the coordinates are ``q0 + N z`` with the component of
 ``z`` along ``n_7`` the measured collective angle itself and the other the integral of
-``u`` (held at ``q0`` below 0.05 Hz); accelerations from the derivative of ``u`` low-passed above the band; then
+``u`` (held at ``q0`` below 0.05 Hz); accelerations from the derivative of ``u`` low-passed at the import's anti-alias cut-off (0.4 times the sample rate); then
 :func:`pilotdyn.estimation.reconstruction.integrate_rates` merges coordinates and rates and
 puts every sample back on the closure.
 
@@ -33,6 +33,8 @@ accelerations are accurate (which halves the offset error, not enough).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.signal import butter, sosfiltfilt
@@ -44,7 +46,7 @@ from ..model.sensors import ImuMount, sensor_placement
 from .calibration import rate_model
 from .reconstruction import IMUS, Motion, integrate_rates, sensor_point_accelerations
 
-__all__ = ["gyro_motion", "accelerometer_accelerations", "mounting_estimated", "ACCELERATIONS"]
+__all__ = ["gyro_motion", "accelerometer_accelerations", "excitation_band", "mounting_estimated", "ACCELERATIONS"]
 
 #: where :func:`gyro_motion` takes the accelerations from
 ACCELERATIONS = ("gyroscopes", "accelerometers")
@@ -62,7 +64,7 @@ def _noise_level(x: np.ndarray, rate: float, above_hz: float) -> np.ndarray:
 
 
 def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
-                lowpass_hz: float = 25.0, noise_above_hz: float = 30.0,
+                lowpass_hz: float | None = None, noise_above_hz: float = 30.0,
                 accelerations: str = "gyroscopes", gravity: np.ndarray | None = None,
                 mounting_fit: bool | None = None) -> Motion:
     """Joint motion from the gyroscopes and the collective (module docstring).
@@ -77,8 +79,14 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
     crossover_hz : float
         Hz, below it the coordinate not given by the collective is held at ``q0`` (drift of
         the integrated rates); set it below the excitation band.
-    lowpass_hz : float
-        Hz, zero-phase low-pass of the rates before they are differentiated.
+    lowpass_hz : float, optional
+        Hz, zero-phase low-pass of the rates before they are differentiated. Default: 0.4 times
+        the sample rate, the import's own anti-alias cut-off (40 Hz on an Xsens record at
+        100 Hz), so that it removes nothing of the motion the record still holds. A lower cut
+        is a distortion of the accelerations the identification cannot see: the 25 Hz of
+        earlier versions removed 14 % of the motion at 20 Hz and biased the impedance's
+        off-diagonal by +9 % (K[01]) and -14 % (R[01]) on records whose only imperfection is
+        the gyroscopes' noise (docs/measured.md, "The accelerations' low-pass").
     noise_above_hz : float
         Hz, the gyroscopes' white noise is measured above this frequency (above the band).
         The collective rate's is measured above ``COLLECTIVE_NOISE_ABOVE_HZ`` = 45 Hz, where
@@ -115,6 +123,8 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
     t = experiment.time
     n = t.size
     rate = experiment.sample_rate
+    if lowpass_hz is None:
+        lowpass_hz = 0.4 * rate
     if n < 12 or noise_above_hz >= 0.5 * rate or lowpass_hz >= 0.5 * rate:
         raise ExperimentFileError(f"the gyroscope smoother needs at least 12 samples and a sample rate "
                                   f"above {2 * max(noise_above_hz, lowpass_hz):g} Hz")
@@ -156,6 +166,7 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
                     seat_acceleration=np.asarray(experiment.seat_acceleration, dtype=float),
                     source="gyro", fit_rms=fit)
     motion = integrate_rates(mechanism, motion, crossover_hz)
+    motion = replace(motion, band_hz=min(excitation_band(t, motion.seat_acceleration), lowpass_hz))
     if accelerations == "accelerometers":
         from ..model.dynamics import gravity_vector
 
@@ -164,6 +175,54 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
             mounting_fit = mounting_estimated(experiment)
         motion = accelerometer_accelerations(mechanism, experiment, motion, g, iterations=2 if mounting_fit else 0)[0]
     return motion
+
+
+def _slow_part(x: np.ndarray, cutoff_hz: float, rate: float) -> np.ndarray:
+    """Zero-phase 2nd-order Butterworth low-pass of ``x`` (n, m) along time, robust to its end
+    samples: the record is extended on each side by two time constants of the median of its
+    first and last second (the filter starts from the first padded value as from a steady
+    state; a differentiated rate's end sample, off by tens of rad/s^2 on a noisy record, spread
+    that way over seconds of the slow part)."""
+    sos = butter(2, cutoff_hz, fs=rate, output="sos")
+    m = max(1, min(x.shape[0], int(round(rate))))
+    pad = int(round(2.0 * rate / cutoff_hz))
+    ext = np.concatenate([np.repeat(np.median(x[:m], axis=0)[None], pad, axis=0), x,
+                          np.repeat(np.median(x[-m:], axis=0)[None], pad, axis=0)])
+    return sosfiltfilt(sos, ext, axis=0)[pad:pad + x.shape[0]]
+
+
+def excitation_band(time: np.ndarray, seat_acceleration: np.ndarray, fraction: float = 0.999) -> float:
+    """The upper edge of the seat excitation's band: the frequency below which ``fraction`` of
+    the seat acceleration's power lies (Welch periodogram, 4 s segments, all axes summed).
+
+    The gyroscope motion's accelerations carry noise that grows with frequency (differentiated
+    rates, the collective sensor's angle noise differentiated twice) while the excitation,
+    hence the information, stops at this edge: the impedance fit band-limits its equations to
+    it (:attr:`pilotdyn.estimation.reconstruction.Motion.band_hz`).
+
+    Parameters
+    ----------
+    time : ndarray of shape (n,)
+        s, uniform.
+    seat_acceleration : ndarray of shape (n, 3)
+        m/s^2, world frame.
+    fraction : float
+        Of the power below the returned frequency.
+
+    Returns
+    -------
+    float
+        Hz (table6's excitation, a 0.2-10 Hz displacement band: 24 Hz).
+    """
+    from scipy.signal import welch
+
+    rate = 1.0 / float(np.median(np.diff(time)))
+    x = np.asarray(seat_acceleration, dtype=float)
+    f, p = welch(x - x.mean(axis=0), fs=rate, nperseg=min(x.shape[0], int(round(4 * rate))), axis=0)
+    c = np.cumsum(p.sum(axis=1))
+    if not c[-1] > 0:
+        return float(f[-1])
+    return float(f[min(np.searchsorted(c / c[-1], fraction), f.size - 1)])
 
 
 def mounting_estimated(experiment) -> bool:
@@ -306,8 +365,7 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
         fit[f"rotation_change_{m.name}_deg"] = float(np.degrees(
             Rotation.from_matrix(m0.rotation_matrix.T @ m.rotation_matrix).magnitude()))
     A, res = sensor_point_accelerations(mechanism, frames, q, v, t, np.concatenate(rel, axis=1))
-    lp = butter(2, crossover_hz, fs=rate, output="sos")
-    A = A - sosfiltfilt(lp, A - a_m, axis=0)
+    A = A - _slow_part(A - a_m, crossover_hz, rate)
     rows = inner if inner.sum() >= 100 else slice(None)
     fit["accelerometer"] = float(np.sqrt(np.mean(sosfiltfilt(sos, res, axis=0)[rows] ** 2)))
     return replace(motion, a=A, source=motion.source + "+acc", fit_rms=fit), tuple(mounts)

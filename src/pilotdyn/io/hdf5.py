@@ -415,6 +415,8 @@ def write_motion(path, motion, experiment_path=None, attrs=None) -> None:
         f.attrs["experiment_sha256"] = sha256_of(experiment_path) if experiment_path is not None else ""
         f.attrs["pilotdyn_version"] = __version__
         f.attrs["fit_rms"] = json.dumps(motion.fit_rms)
+        if motion.band_hz is not None:
+            f.attrs["band_hz"] = float(motion.band_hz)
         f.attrs["coordinates"] = np.array(COORDINATES, dtype=h5py.string_dtype())
         for key, value in (attrs or {}).items():
             f.attrs[key] = (np.array(value, dtype=h5py.string_dtype()) if isinstance(value, (list, tuple))
@@ -479,6 +481,12 @@ def read_motion(path, experiment=None, experiment_path=None):
             fit_rms = json.loads(f.attrs.get("fit_rms", "{}"))
         except (TypeError, ValueError):
             raise MotionFileError(f"{path}: attribute 'fit_rms' is not JSON") from None
+        band = f.attrs.get("band_hz")
+        if band is not None:
+            band = float(band)
+            if not (np.isfinite(band) and 0.0 < band < 0.5 / float(np.median(np.diff(time)))):
+                raise MotionFileError(f"{path}: attribute 'band_hz' must be between 0 and half the sample rate, "
+                                      f"got {band}")
     if experiment_path is not None and sha and sha256_of(experiment_path) != sha:
         raise MotionFileError(f"{path}: reconstructed from another experiment than {experiment_path} "
                               f"(SHA-256 differs); run pilotdyn reconstruct on it")
@@ -490,5 +498,5 @@ def read_motion(path, experiment=None, experiment_path=None):
             seat = experiment.seat_acceleration
     if seat is None:
         raise MotionFileError(f"{path}: channel 'seat_acceleration' is missing (give the experiment)")
-    return Motion(time=time, q=q, v=v, a=a, seat_acceleration=seat, source=source, fit_rms=fit_rms)
+    return Motion(time=time, q=q, v=v, a=a, seat_acceleration=seat, source=source, fit_rms=fit_rms, band_hz=band)
 

@@ -26,8 +26,9 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   (the smoothed rates kept) or the grip coordinate held below 0.15 Hz instead of 0.05 Hz, and
   the import's own mountings with and without the in-record
   mounting fit;
-* ``lowpass``: the gyro motion with its rates low-passed at 25 Hz before differentiation (the
-  smoother's default until 2026-12-24) against the default, the import's anti-alias cut-off
+* ``lowpass``: the gyro motion with its rates low-passed at 25 Hz before differentiation and
+  the impedance's equations over the whole band (the defaults until 2026-12-24) against the
+  defaults (the import's anti-alias cut-off, the equations band-limited to the excitation)
   (``--families``, default ``gyro-noise,realistic``; true clock);
 * ``collective-sensor``: ``realistic`` with the collective sensor of ``COLLECTIVE_SENSORS``
   (bits, noise), imported as it is, through the plain route: what the off-diagonal needs of it;
@@ -308,9 +309,11 @@ def accelerometers(b: Bench, names, seeds):
 
 
 def lowpass(b: Bench, names, seeds):
-    """The gyro motion with its rates low-passed at 25 Hz before they are differentiated (the
-    smoother's old default) and at the default (the import's anti-alias cut-off), true clock;
-    and the error of the collective's acceleration in the band the 25 Hz filter cuts."""
+    """The gyro motion with its rates low-passed at 25 Hz before they are differentiated and the
+    impedance's equations over the whole band (the defaults until 2026-12-24), against the
+    defaults (the import's anti-alias cut-off; the equations band-limited to the motion's
+    ``band_hz``), true clock; and the error of the collective's acceleration in the band the
+    25 Hz filter cuts."""
     from scipy.signal import butter, sosfiltfilt
 
     from pilotdyn.estimation.smoother import gyro_motion
@@ -324,8 +327,9 @@ def lowpass(b: Bench, names, seeds):
             _, _, a_true, _ = b.truth_on(exp.time)
             sos = butter(4, [15.0, 25.0], btype="bandpass", fs=exp.sample_rate, output="sos")
             inner = slice(int(6 * exp.sample_rate), -int(2 * exp.sample_rate))
-            for label, m in (("25 Hz (before)", gyro_motion(mech, exp, lowpass_hz=25.0)),
-                             (f"{0.4 * exp.sample_rate:g} Hz (default)", motion)):
+            for label, m in (("25 Hz, equations over the whole band (the old default)",
+                              replace(gyro_motion(mech, exp, lowpass_hz=25.0), band_hz=None)),
+                             (f"{0.4 * exp.sample_rate:g} Hz, equations to {motion.band_hz:.3g} Hz (default)", motion)):
                 rows.setdefault(label, []).append(b.error(mech, m))
                 e = sosfiltfilt(sos, m.a[:, col] - a_true[:, col])[inner]
                 t = sosfiltfilt(sos, a_true[:, col])[inner]

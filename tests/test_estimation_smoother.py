@@ -69,6 +69,25 @@ def test_mounting_fit_recovers_a_wrong_offset_and_rotation(record):
     assert fixed.fit_rms["accelerometer"] < 0.3 * bad.fit_rms["accelerometer"]
 
 
+def test_an_end_sample_moves_neither_the_mounting_fit_nor_the_slow_part(record):
+    """A differentiated rate's first and last samples are far off on a noisy record (tens of
+    rad/s^2); the filters of the mounting fit and of the slow-part blend start from the record's
+    ends as from a steady state, so such a sample once spread over seconds: the fitted offsets
+    moved by millimetres and the accelerations by tens of %."""
+    exp, mech, g, motion = record
+    spiked = motion.a.copy()
+    spiked[0] += 20.0
+    spiked[-1] -= 20.0
+    wrong = tuple(ImuMount(m.name, m.segment, np.asarray(m.offset) + [0.005, -0.004, 0.003], m.rotation)
+                  for m in exp.mounts)
+    a, mounts_a = accelerometer_accelerations(mech, replace(exp, mounts=wrong), motion, g, iterations=2)
+    b, mounts_b = accelerometer_accelerations(mech, replace(exp, mounts=wrong), replace(motion, a=spiked), g,
+                                              iterations=2)
+    for ma, mb in zip(mounts_a, mounts_b):
+        assert np.linalg.norm(np.asarray(ma.offset) - mb.offset) < 3e-4      # 0.3 mm
+    assert _rel_rms(b.a, a.a) < 5e-3
+
+
 def test_gyro_motion_takes_its_accelerations_from_the_accelerometers_when_asked(record):
     exp, mech, g, motion = record
     acc = gyro_motion(mech, exp, accelerations="accelerometers", gravity=g)

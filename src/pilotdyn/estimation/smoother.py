@@ -177,18 +177,23 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
     return motion
 
 
-def _slow_part(x: np.ndarray, cutoff_hz: float, rate: float) -> np.ndarray:
-    """Zero-phase 2nd-order Butterworth low-pass of ``x`` (n, m) along time, robust to its end
-    samples: the record is extended on each side by two time constants of the median of its
-    first and last second (the filter starts from the first padded value as from a steady
-    state; a differentiated rate's end sample, off by tens of rad/s^2 on a noisy record, spread
-    that way over seconds of the slow part)."""
-    sos = butter(2, cutoff_hz, fs=rate, output="sos")
+def _filtfilt_steady(sos, x: np.ndarray, rate: float, lowest_hz: float) -> np.ndarray:
+    """``sosfiltfilt`` along time of ``x`` (n, m), robust to its end samples: the record is
+    extended on each side, by two time constants of the filter's lowest corner ``lowest_hz``,
+    with the median of its first and last second. (``sosfiltfilt``'s own short odd extension
+    starts the filter from the end sample as from a steady state: a differentiated rate's end
+    sample, off by tens of rad/s^2 on a noisy record, then spread over seconds of the output.)"""
     m = max(1, min(x.shape[0], int(round(rate))))
-    pad = int(round(2.0 * rate / cutoff_hz))
+    pad = int(round(2.0 * rate / lowest_hz))
     ext = np.concatenate([np.repeat(np.median(x[:m], axis=0)[None], pad, axis=0), x,
                           np.repeat(np.median(x[-m:], axis=0)[None], pad, axis=0)])
     return sosfiltfilt(sos, ext, axis=0)[pad:pad + x.shape[0]]
+
+
+def _slow_part(x: np.ndarray, cutoff_hz: float, rate: float) -> np.ndarray:
+    """Zero-phase 2nd-order Butterworth low-pass of ``x`` (n, m) along time at ``cutoff_hz``,
+    robust to its end samples (:func:`_filtfilt_steady`)."""
+    return _filtfilt_steady(butter(2, cutoff_hz, fs=rate, output="sos"), x, rate, cutoff_hz)
 
 
 def excitation_band(time: np.ndarray, seat_acceleration: np.ndarray, fraction: float = 0.999) -> float:
@@ -343,8 +348,8 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
             alpha = np.einsum("nij,nj->ni", J[:, 3:], a_m)
             Rb = Rs @ m.rotation_matrix.T
             X = np.concatenate([skew(alpha) @ Rb, Rs @ skew(f)], axis=2)   # (n, 3, 6)
-            Xb = sosfiltfilt(sos, X.reshape(len(t), 18), axis=0).reshape(-1, 3, 6)[inner].reshape(-1, 6)
-            eb = sosfiltfilt(sos, e, axis=0)[inner].reshape(-1)
+            Xb = _filtfilt_steady(sos, X.reshape(len(t), 18), rate, band_hz[0]).reshape(-1, 3, 6)[inner].reshape(-1, 6)
+            eb = _filtfilt_steady(sos, e, rate, band_hz[0])[inner].reshape(-1)
             # Gaussian prior on the corrections (what the import leaves: offsets up to a few cm,
             # rotations within about a degree): the directions the band does not determine
             # (a segment turning about one axis leaves the offset along it unseen) stay put
@@ -367,5 +372,5 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
     A, res = sensor_point_accelerations(mechanism, frames, q, v, t, np.concatenate(rel, axis=1))
     A = A - _slow_part(A - a_m, crossover_hz, rate)
     rows = inner if inner.sum() >= 100 else slice(None)
-    fit["accelerometer"] = float(np.sqrt(np.mean(sosfiltfilt(sos, res, axis=0)[rows] ** 2)))
+    fit["accelerometer"] = float(np.sqrt(np.mean(_filtfilt_steady(sos, res, rate, band_hz[0])[rows] ** 2)))
     return replace(motion, a=A, source=motion.source + "+acc", fit_rms=fit), tuple(mounts)

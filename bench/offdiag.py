@@ -261,10 +261,13 @@ def accelerometers(b: Bench, names, seeds):
             rows.setdefault("the accelerometers, true mounting", []).append(b.error(mech, replace(motion, a=a_acc)))
             q_true, _, a_true, _ = b.truth_on(exp.time)
             band = butter(4, [0.2, 10.0], btype="bandpass", fs=exp.sample_rate, output="sos")
-            inner = slice(int(6 * exp.sample_rate), -int(2 * exp.sample_rate))    # after the rest, off the ends
+            # after the rest and off the ends, cut before the band-pass: a differentiated rate's end
+            # sample, tens of rad/s^2 off, would otherwise ring through the filter for seconds
+            rate = exp.sample_rate
+            seg, inner = slice(int(4 * rate), -int(rate)), slice(int(2 * rate), -int(1 * rate))
             for label, a_est in (("gyroscopes", motion.a), ("accelerometers", a_acc)):
-                err = sosfiltfilt(band, a_est - a_true, axis=0)[inner][:, [COORDINATES.index("collective"),
-                                                                           COORDINATES.index("grip")]]
+                err = sosfiltfilt(band, (a_est - a_true)[seg], axis=0)[inner][:, [COORDINATES.index("collective"),
+                                                                                  COORDINATES.index("grip")]]
                 errors.setdefault(f"band {label}", []).append(np.sqrt(np.mean(err**2, axis=0)))
             rows.setdefault("the accelerometers, true mounting, the simulation's coordinates q", []).append(
                 b.error(mech, replace(motion, q=q_true, a=a_acc)))

@@ -152,8 +152,8 @@ def _add_motion_options(p):
                    help="of the gyro motion: gyroscopes = the derivative of the smoothed rates (the default), "
                         "accelerometers = the arm sensors' accelerometers through the mechanism (after an in-record "
                         "fit of each sensor's mounting when the import estimated it; the metadata's mounting as it is "
-                        "otherwise); five times less off-diagonal scatter with a mounting known to about 0.25 mm "
-                        "and 0.1 deg, worse with the import's (docs/measured.md)")
+                        "otherwise); a third to a quarter of the off-diagonal impedance's scatter with a mounting known "
+                        "to about 0.25 mm and 0.1 deg, worse with the import's (docs/measured.md)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -129,6 +129,12 @@ def test_band_limited_equations_leave_the_impedance_and_remove_the_noise_above_t
     assert np.all(np.mean(residual[band], axis=0) < 0.5 * np.mean(residual[None], axis=0)), residual
     with pytest.raises(Exception, match="impedance band must be between 0 and"):
         identify_impedance(mech, exact, band_hz=0.6 * exp.sample_rate)
+    # a record the band's ends leave too short for the fit is one message
+    k = exact.time < exact.time[0] + 2.1
+    short_motion = replace(exact, time=exact.time[k], q=exact.q[k], v=exact.v[k], a=exact.a[k],
+                           seat_acceleration=exact.seat_acceleration[k])
+    with pytest.raises(Exception, match="band-limit's 0.5 s at either end"):
+        identify_impedance(mech, short_motion, band_hz=band)
 
 
 def test_impedance_within_2_percent_at_low_noise_where_the_joint_law_fails():

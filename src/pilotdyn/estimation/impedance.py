@@ -617,6 +617,9 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
     if extra is not None:
         extra = band(np.asarray(extra, dtype=float))
     n = y.shape[1]
+    if n < 4 * blocks:
+        raise PilotdynError(f"the record has {n} samples after the {trim} s start-up and the band-limit's 0.5 s "
+                            f"at either end ({band_hz:g} Hz), too few for the impedance")
     data = mechanism.model.createData()
     q0 = mechanism.q0()
     Nz = tangent_map(mechanism, q0)

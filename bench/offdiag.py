@@ -32,6 +32,8 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   (``--families``, default ``gyro-noise,realistic``; true clock);
 * ``collective-sensor``: ``realistic`` with the collective sensor of ``COLLECTIVE_SENSORS``
   (bits, noise), imported as it is, through the plain route: what the off-diagonal needs of it;
+* ``weighted``: a prototype fit (``_noise_weighted_iv``, not the library's) that weights each
+  equation per frequency by its residual's modelled noise, against the library's (true clock);
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
   errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
@@ -358,6 +360,90 @@ def collective_sensor(b: Bench, seeds):
         print(_row(label, errs), flush=True)
 
 
+def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes=6, trim=1.0):
+    """A prototype, not the library's estimator: the reduced equations' instrumental-variable fit
+    (first order) with every term of each equation weighted per frequency by the inverse of its
+    residual's modelled noise amplitude (the collective angle's white noise through Z_cc, the
+    grip coordinate's integrated-gyroscope noise through Z_gg, each through the coupling into the
+    other equation), between ``hp`` and the motion's band; with ``grip_snr`` also by the grip
+    coordinate's signal-to-noise ratio (the simulated instrument's spectrum against its noise).
+    Noise densities from the record itself, 26-38 Hz. Returns (K00 K01 K11 R00 R01 R11)."""
+    import pinocchio as pin
+    from scipy.signal import welch
+
+    from pilotdyn.estimation.impedance import (_design, _seat_input, _simulated_instruments, _sym,
+                                               reduced_forces, tangent_map)
+
+    keep = motion.time >= motion.time[0] + trim
+    n = int(keep.sum())
+    rate = 1.0 / float(np.median(np.diff(motion.time)))
+    q, v, a = motion.q[keep], motion.v[keep], motion.a[keep]
+    f = reduced_forces(mech, q, v, a, motion.seat_acceleration[keep], progress=False)
+    q0 = mech.q0()
+    Nz = tangent_map(mech, q0)
+    M = Nz.T @ pin.crba(mech.model, mech.model.createData(), q0) @ Nz
+    X0 = _design(q[:, _IND], v[:, _IND]).reshape(2, n, 18)[:, :, :8]
+    freqs = np.fft.rfftfreq(n, 1.0 / rate)
+    w = 2 * np.pi * np.maximum(freqs, 1e-6)
+
+    def density(x):
+        fw, p = welch(x - x.mean(), fs=rate, nperseg=512)
+        return np.sqrt(np.mean(p[(fw > 26.0) & (fw < 38.0)]))
+
+    s_c = density(np.asarray(exp.collective_angle, dtype=float)[keep])
+    s_u = density(v[:, _IND[1]])
+    edge = int(rate)
+
+    def weights(th, zg_sim):
+        K, R = _sym(th[2:5]), _sym(th[5:8])
+        zcc = K[0, 0] - M[0, 0] * w**2 + 1j * w * R[0, 0]
+        zgg = K[1, 1] - M[1, 1] * w**2 + 1j * w * R[1, 1]
+        zcg = K[0, 1] + 1j * w * R[0, 1]
+        sdg = (s_u / w) ** 2
+        W = np.vstack([1 / np.sqrt(np.abs(zcc) ** 2 * s_c**2 + np.abs(zcg) ** 2 * sdg),
+                       1 / np.sqrt(np.abs(zgg) ** 2 * sdg + np.abs(zcg) ** 2 * s_c**2)])
+        if grip_snr and zg_sim is not None:
+            p = np.convolve(np.abs(np.fft.rfft(zg_sim - zg_sim.mean())) ** 2, np.ones(15) / 15, mode="same")
+            r2 = p / (n * sdg * rate / 2)
+            W = W * np.sqrt(r2 / (1 + r2))[None]
+        W[:, (freqs > motion.band_hz) | (freqs < hp)] = 0.0
+        W /= np.sqrt(np.mean(W**2, axis=1, keepdims=True))
+        return lambda X: np.fft.irfft(np.fft.rfft(X, axis=1) * W[:, :, None], n=n, axis=1)[:, edge:n - edge]
+
+    th, Zi = np.r_[0.0, 0.0, theta0], None
+    filt = weights(th, None)
+    for _ in range(passes):
+        X, y = filt(X0), filt(f.T[:, :, None])[:, :, 0]
+        Z = X if Zi is None else filt(Zi)
+        m = X.shape[1]
+        scale = np.linalg.norm(X.reshape(2 * m, 8), axis=0)
+        Xs, Zs = X.reshape(2 * m, 8) / scale, Z.reshape(2 * m, 8) / scale
+        th = np.linalg.solve(Zs.T @ Xs, Zs.T @ y.reshape(-1)) / scale
+        sim = _simulated_instruments(M, _sym(th[2:5]), _sym(th[5:8]), _seat_input(mech), motion.time,
+                                     motion.seat_acceleration)
+        if sim is None:
+            break
+        Zi = _design(sim[0][keep], sim[1][keep]).reshape(2, n, 18)[:, :, :8]
+        filt = weights(th, sim[0][keep][:, 1])
+    return np.r_[th[2:5], th[5:8]]
+
+
+def weighted(b: Bench, names, seeds):
+    """The prototype :func:`_noise_weighted_iv` against the library's fit, true clock."""
+    print(_header("true clock; impedance fit (mean ± SD over seeds)"))
+    for fam in names:
+        rows = {}
+        for s in seeds:
+            mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True))
+            lib = _vec(identify_impedance(mech, motion))
+            rows.setdefault("the library's (the plain route)", []).append(100 * (lib - b.truth) / np.abs(b.truth))
+            for label, snr in (("noise-weighted (prototype)", False), ("noise- and grip-SNR-weighted (prototype)", True)):
+                th = _noise_weighted_iv(mech, motion, exp, lib, grip_snr=snr)
+                rows.setdefault(label, []).append(100 * (th - b.truth) / np.abs(b.truth))
+        for k, e in rows.items():
+            print(_row(f"{fam}: {k}", e), flush=True)
+
+
 def measured(folder: Path):
     """Each entry over the seeds of bench/measured.py's records (RESULT.json of the plain route)."""
     res = sorted(folder.glob("seed*/R-plain.json"), key=lambda p: int(p.parent.name[4:]))
@@ -399,7 +485,7 @@ def measured(folder: Path):
 def cli():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("mode", choices=("families", "oracle", "swap", "shift", "accelerometers", "lowpass",
-                                    "collective-sensor", "measured"))
+                                    "collective-sensor", "weighted", "measured"))
     p.add_argument("folder", nargs="?", help="measured: bench/measured.py's output folder")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--first-seed", type=int, default=0)
@@ -425,6 +511,8 @@ def cli():
         lowpass(b, names if a.families else ["gyro-noise", "realistic"], seeds)
     elif a.mode == "collective-sensor":
         collective_sensor(b, seeds)
+    elif a.mode == "weighted":
+        weighted(b, names, seeds)
     else:
         shift(b, names, seeds)
 

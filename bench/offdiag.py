@@ -360,14 +360,30 @@ def collective_sensor(b: Bench, seeds):
         print(_row(label, errs), flush=True)
 
 
-def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes=6, trim=1.0):
+def _asymmetric_design(z, zd):
+    """``f = -(c + K z + R ż)`` with K and R full 2x2 (each equation its own row of them),
+    shape (2, n, 10): columns c0 c1 K00 K01 K10 K11 R00 R01 R10 R11."""
+    n = z.shape[0]
+    X = np.zeros((2, n, 10))
+    X[0, :, 0] = X[1, :, 1] = -1.0
+    for off, x in ((2, z), (6, zd)):
+        X[0, :, off], X[0, :, off + 1] = -x[:, 0], -x[:, 1]
+        X[1, :, off + 2], X[1, :, off + 3] = -x[:, 0], -x[:, 1]
+    return X
+
+
+def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes=6, trim=1.0,
+                       coupling="both"):
     """A prototype, not the library's estimator: the reduced equations' instrumental-variable fit
     (first order) with every term of each equation weighted per frequency by the inverse of its
     residual's modelled noise amplitude (the collective angle's white noise through Z_cc, the
     grip coordinate's integrated-gyroscope noise through Z_gg, each through the coupling into the
     other equation), between ``hp`` and the motion's band; with ``grip_snr`` also by the grip
     coordinate's signal-to-noise ratio (the simulated instrument's spectrum against its noise).
-    Noise densities from the record itself, 26-38 Hz. Returns (K00 K01 K11 R00 R01 R11)."""
+    ``coupling="collective"``: K and R left non-symmetric, the coupling read from the collective
+    equation alone (its regressor noise, the gyroscopes', is independent of its residual's, the
+    collective sensor's; in the grip equation both are the gyroscopes'). Noise densities from the
+    record itself, 26-38 Hz. Returns (K00 K01 K11 R00 R01 R11)."""
     import pinocchio as pin
     from scipy.signal import welch
 
@@ -382,7 +398,18 @@ def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes
     q0 = mech.q0()
     Nz = tangent_map(mech, q0)
     M = Nz.T @ pin.crba(mech.model, mech.model.createData(), q0) @ Nz
-    X0 = _design(q[:, _IND], v[:, _IND]).reshape(2, n, 18)[:, :, :8]
+    asym = coupling == "collective"
+
+    def design(z, zd):
+        return _asymmetric_design(z, zd) if asym else _design(z, zd).reshape(2, -1, 18)[:, :, :8]
+
+    def symmetric(th):
+        if not asym:
+            return th
+        return np.r_[th[:2], th[2], th[3], th[5], th[6], th[7], th[9]]   # the coupling of equation 0
+
+    X0 = design(q[:, _IND], v[:, _IND])
+    p = X0.shape[2]
     freqs = np.fft.rfftfreq(n, 1.0 / rate)
     w = 2 * np.pi * np.maximum(freqs, 1e-6)
 
@@ -410,22 +437,22 @@ def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes
         W /= np.sqrt(np.mean(W**2, axis=1, keepdims=True))
         return lambda X: np.fft.irfft(np.fft.rfft(X, axis=1) * W[:, :, None], n=n, axis=1)[:, edge:n - edge]
 
-    th, Zi = np.r_[0.0, 0.0, theta0], None
-    filt = weights(th, None)
+    ths, Zi = np.r_[0.0, 0.0, theta0], None
+    filt = weights(ths, None)
     for _ in range(passes):
         X, y = filt(X0), filt(f.T[:, :, None])[:, :, 0]
         Z = X if Zi is None else filt(Zi)
         m = X.shape[1]
-        scale = np.linalg.norm(X.reshape(2 * m, 8), axis=0)
-        Xs, Zs = X.reshape(2 * m, 8) / scale, Z.reshape(2 * m, 8) / scale
-        th = np.linalg.solve(Zs.T @ Xs, Zs.T @ y.reshape(-1)) / scale
-        sim = _simulated_instruments(M, _sym(th[2:5]), _sym(th[5:8]), _seat_input(mech), motion.time,
+        scale = np.linalg.norm(X.reshape(2 * m, p), axis=0)
+        Xs, Zs = X.reshape(2 * m, p) / scale, Z.reshape(2 * m, p) / scale
+        ths = symmetric(np.linalg.solve(Zs.T @ Xs, Zs.T @ y.reshape(-1)) / scale)
+        sim = _simulated_instruments(M, _sym(ths[2:5]), _sym(ths[5:8]), _seat_input(mech), motion.time,
                                      motion.seat_acceleration)
         if sim is None:
             break
-        Zi = _design(sim[0][keep], sim[1][keep]).reshape(2, n, 18)[:, :, :8]
-        filt = weights(th, sim[0][keep][:, 1])
-    return np.r_[th[2:5], th[5:8]]
+        Zi = design(sim[0][keep], sim[1][keep])
+        filt = weights(ths, sim[0][keep][:, 1])
+    return np.r_[ths[2:5], ths[5:8]]
 
 
 def weighted(b: Bench, names, seeds):
@@ -437,8 +464,11 @@ def weighted(b: Bench, names, seeds):
             mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True))
             lib = _vec(identify_impedance(mech, motion))
             rows.setdefault("the library's (the plain route)", []).append(100 * (lib - b.truth) / np.abs(b.truth))
-            for label, snr in (("noise-weighted (prototype)", False), ("noise- and grip-SNR-weighted (prototype)", True)):
-                th = _noise_weighted_iv(mech, motion, exp, lib, grip_snr=snr)
+            for label, snr, coupling in (("noise-weighted (prototype)", False, "both"),
+                                         ("noise- and grip-SNR-weighted (prototype)", True, "both"),
+                                         ("noise-weighted, coupling from the collective equation (prototype)", False,
+                                          "collective")):
+                th = _noise_weighted_iv(mech, motion, exp, lib, grip_snr=snr, coupling=coupling)
                 rows.setdefault(label, []).append(100 * (th - b.truth) / np.abs(b.truth))
         for k, e in rows.items():
             print(_row(f"{fam}: {k}", e), flush=True)

@@ -104,12 +104,12 @@ def test_band_limited_equations_leave_the_impedance_and_remove_the_noise_above_t
     band = excitation_band(exact.time, exact.seat_acceleration)
     assert 18.0 < band < 30.0                               # a 0.2-10 Hz displacement: ~24 Hz of acceleration
     whole = identify_impedance(mech, exact, order="first")
-    banded = identify_impedance(mech, exact, order="first", band_hz=band)
+    banded = identify_impedance(mech, exact, order="first", band_hz=band, weighting="none")
     for key in ("stiffness", "damping"):
         a, b = getattr(whole, key), getattr(banded, key)
         assert np.max(np.abs(a - b)) < 3e-3 * np.max(np.abs(a)), key
     # the motion's own band is the default
-    assert np.allclose(identify_impedance(mech, replace(exact, band_hz=band), order="first").stiffness,
+    assert np.allclose(identify_impedance(mech, replace(exact, band_hz=band), order="first", weighting="none").stiffness,
                        banded.stiffness)
     rng = np.random.default_rng(3)
     sos = butter(4, 0.4 * exp.sample_rate, fs=exp.sample_rate, output="sos")
@@ -120,7 +120,7 @@ def test_band_limited_equations_leave_the_impedance_and_remove_the_noise_above_t
         noise *= np.sqrt(np.mean(exact.a**2, axis=0)) / np.sqrt(np.mean(noise**2, axis=0))
         noisy = replace(exact, a=exact.a + noise)
         for b in spread:
-            imp = identify_impedance(mech, noisy, order="first", band_hz=b)
+            imp = identify_impedance(mech, noisy, order="first", band_hz=b, weighting="none")
             residual[b].append(imp.residual_rms)
             spread[b].append(np.r_[(imp.stiffness - whole.stiffness).ravel() / np.max(np.abs(whole.stiffness)),
                                    (imp.damping - whole.damping).ravel() / np.max(np.abs(whole.damping))])
@@ -128,13 +128,13 @@ def test_band_limited_equations_leave_the_impedance_and_remove_the_noise_above_t
     assert rms[band] < 0.85 * rms[None], rms
     assert np.all(np.mean(residual[band], axis=0) < 0.5 * np.mean(residual[None], axis=0)), residual
     with pytest.raises(Exception, match="impedance band must be between 0 and"):
-        identify_impedance(mech, exact, band_hz=0.6 * exp.sample_rate)
+        identify_impedance(mech, exact, band_hz=0.6 * exp.sample_rate, weighting="none")
     # a record the band's ends leave too short for the fit is one message
     k = exact.time < exact.time[0] + 2.1
     short_motion = replace(exact, time=exact.time[k], q=exact.q[k], v=exact.v[k], a=exact.a[k],
                            seat_acceleration=exact.seat_acceleration[k])
     with pytest.raises(Exception, match="band-limit's 0.5 s at either end"):
-        identify_impedance(mech, short_motion, band_hz=band)
+        identify_impedance(mech, short_motion, band_hz=band, weighting="none")
 
 
 def test_impedance_within_2_percent_at_low_noise_where_the_joint_law_fails():
@@ -187,3 +187,63 @@ def test_seat_acceleration_from_the_position_channel():
     an = seat_acceleration_from_position(m.time, noisy)
     noise = np.sqrt(np.mean((an - a)[inner] ** 2, axis=0))
     assert np.all(noise < 0.05 * np.sqrt(np.mean(m.acceleration**2, axis=0)))   # the accelerometer's: 0.10
+
+
+def test_noise_weighted_fit_is_exact_on_the_exact_motion_and_steadier_on_a_noisy_one():
+    """``weighting="noise"`` (the gyroscope motion's default): every term of each equation
+    weighted per frequency alike leaves the unknowns where they are (the exact motion: within
+    1 % of each entry's scale), and on a motion whose collective coordinate carries a sensor's
+    white angle noise (5e-6 rad/sqrt(Hz), its rate and acceleration that noise's derivatives)
+    and whose grip coordinate is integrated gyroscope noise (0.1 deg/s/sqrt(Hz)) -- the noise
+    model the weights assume, but drawn here, not by the export -- the damping scatters far
+    less over 6 draws than with every frequency weighted alike."""
+    from dataclasses import replace
+
+    from scipy.interpolate import make_interp_spline
+
+    from pilotdyn.estimation.smoother import excitation_band
+    from pilotdyn.io.scenario import load_preset, parse_scenario
+
+    exp = run_scenario(load_preset("table6").with_test(duration=30.0), progress=False)
+    mech = parse_scenario(exp.scenario).model.build_mechanism()
+    full = motion_from_truth(exp)
+    k = slice(None, None, 2)                                       # the 100 Hz of an Xsens record
+    exact = replace(full, time=full.time[k], q=full.q[k], v=full.v[k], a=full.a[k],
+                    seat_acceleration=full.seat_acceleration[k])
+    band = excitation_band(exact.time, exact.seat_acceleration)
+    K, R, _ = impedance_of_law(mech, exp.truth.law, exp.truth.gravity)
+    truth = np.array([K[0, 0], K[0, 1], K[1, 1], R[0, 0], R[0, 1], R[1, 1]])
+
+    def entries(imp):
+        return np.array([imp.stiffness[0, 0], imp.stiffness[0, 1], imp.stiffness[1, 1],
+                         imp.damping[0, 0], imp.damping[0, 1], imp.damping[1, 1]])
+
+    # a trace of noise so that the weights are defined (the exact motion has none above its band)
+    rng = np.random.default_rng(0)
+    t, rate = exact.time, 1.0 / float(np.median(np.diff(exact.time)))
+    N = tangent_map(mech, mech.q0())
+    on_exact = identify_impedance(mech, replace(exact, band_hz=band), weighting="noise")
+    assert on_exact.method == "reduced-equations-iv-noise-weighted"
+    scale = np.r_[np.full(3, np.max(np.abs(K))), np.full(3, np.max(np.abs(R)))]
+    assert np.all(np.abs(entries(on_exact) - truth) < 0.01 * scale), entries(on_exact) - truth
+    errors = {"none": [], "noise": []}
+    for _ in range(6):
+        angle = make_interp_spline(t, rng.normal(0.0, 5e-6 * np.sqrt(rate / 2), t.size), k=5)
+        rate_g = make_interp_spline(t, rng.normal(0.0, np.radians(0.1) * np.sqrt(rate / 2), t.size), k=5)
+        x_g = rate_g.antiderivative()(t)
+        x_g -= np.linspace(x_g[0], x_g[-1], t.size)
+        dz = np.column_stack([angle(t), x_g])
+        dv = np.column_stack([angle(t, 1), rate_g(t)])
+        da = np.column_stack([angle(t, 2), rate_g(t, 1)])
+        noisy = replace(exact, q=exact.q + dz @ N.T, v=exact.v + dv @ N.T, a=exact.a + da @ N.T, band_hz=band)
+        for w in errors:
+            errors[w].append(100 * (entries(identify_impedance(mech, noisy, order="first", weighting=w)) - truth)
+                             / np.abs(truth))
+    rms = {w: np.sqrt(np.mean(np.square(e), axis=0)) for w, e in errors.items()}
+    assert rms["noise"][3] < 0.3 * rms["none"][3], rms               # R[00]
+    assert rms["noise"][4] < 0.8 * rms["none"][4], rms               # R[01]
+    assert rms["noise"][1] < 1.2 * rms["none"][1], rms               # K[01]: no worse
+    with pytest.raises(Exception, match="impedance weighting must be 'none' or 'noise'"):
+        identify_impedance(mech, exact, weighting="magic")
+    with pytest.raises(Exception, match="needs the motion's band"):
+        identify_impedance(mech, exact, weighting="noise")

@@ -458,7 +458,8 @@ def seat_acceleration_from_position(time: np.ndarray, position: np.ndarray, wind
 def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: int = 10,
                        estimator: str = "iv", progress=None, extra=None, forces=None,
                        instrument_input: np.ndarray | None = None, order: str = "auto",
-                       covariance: str = "iv", band_hz: float | None = None) -> Impedance:
+                       covariance: str = "iv", band_hz: float | None = None,
+                       weighting: str | None = None) -> Impedance:
     """Estimate the reduced stiffness and damping from a motion (module docstring).
 
     The fit with the second-order terms (cubic potential, configuration-dependent damping) is
@@ -508,6 +509,13 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
         above the excitation), 0.5 s dropped at either end. Default: ``motion.band_hz`` (the
         gyroscope motion's: the seat excitation's band, :func:`pilotdyn.estimation.smoother.excitation_band`),
         none for a motion without one.
+    weighting : {'none', 'noise'}, optional
+        ``noise`` (the default for a motion with a band, the gyroscope motion): the first-order
+        fit with each equation weighted per frequency by the inverse of its residual's modelled
+        noise, and the coupling (``K[01]``, ``R[01]``) read from the collective equation alone
+        (:func:`_identify_impedance_weighted`; ``order`` is then not used). ``none`` (the
+        default otherwise): every frequency of the band weighted alike, the coupling from both
+        equations.
     order : {'auto', 'second', 'first'}
         ``auto``: the rule above; ``second`` / ``first``: that fit (the several-record
         estimator takes the first-order one on noisy records: the second-order regressors,
@@ -520,6 +528,19 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
     """
     if band_hz is None:
         band_hz = getattr(motion, "band_hz", None)
+    if weighting is None:
+        weighting = "noise" if band_hz is not None else "none"
+    if weighting not in ("none", "noise"):
+        raise PilotdynError(f"impedance weighting must be 'none' or 'noise', got {weighting!r}")
+    if weighting == "noise":
+        if band_hz is None:
+            raise PilotdynError("the noise-weighted impedance fit needs the motion's band (a gyroscope motion's "
+                                "band_hz, or band_hz=)")
+        if estimator != "iv":
+            raise PilotdynError("the noise-weighted impedance fit is an instrumental-variable fit (estimator 'iv')")
+        return _identify_impedance_weighted(mechanism, motion, trim, blocks, progress,
+                                            {} if forces is None else {"f": np.asarray(forces, dtype=float)},
+                                            extra, instrument_input, covariance, band_hz)
     if order not in ("auto", "second", "first"):
         raise PilotdynError(f"impedance order must be 'auto', 'second' or 'first', got {order!r}")
     if covariance not in ("iv", "jackknife"):
@@ -694,6 +715,188 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
                      residual_rms=rms, condition_number=float(np.linalg.cond(Xs)), n_samples=n,
                      method=method, response=response, band_hz=band_hz,
                      covariance=_scaled_covariance((cov_jack if covariance == "jackknife" else cov)[2:8, 2:8], se[2:8]))
+
+
+def _asymmetric_design(z: np.ndarray, zd: np.ndarray) -> np.ndarray:
+    """Regressor of the first-order reduced equations with ``K`` and ``R`` not symmetric (each
+    equation its own row of them), shape (2, n, 10): ``f = -(c + K z + R ż)``, columns
+    ``c0 c1 K00 K01 K10 K11 R00 R01 R10 R11``."""
+    n = z.shape[0]
+    X = np.zeros((2, n, 10))
+    X[0, :, 0] = X[1, :, 1] = -1.0
+    for off, x in ((2, z), (6, zd)):
+        X[0, :, off], X[0, :, off + 1] = -x[:, 0], -x[:, 1]
+        X[1, :, off + 2], X[1, :, off + 3] = -x[:, 0], -x[:, 1]
+    return X
+
+
+#: of the asymmetric unknowns without the static terms (K00 K01 K10 K11 R00 R01 R10 R11): the
+#: impedance (K00 K01 K11 R00 R01 R11) with the coupling of the collective equation
+_FROM_COLLECTIVE = np.array([0, 1, 3, 4, 5, 7])
+
+
+def _noise_density(x: np.ndarray, rate: float, band_hz: float) -> float:
+    """RMS amplitude density of ``x``'s white noise (arbitrary but common scale), from its
+    Welch spectrum between ``max(1.1 band_hz, 0.26 rate)`` and ``0.38 rate`` (above the
+    excitation, below the import's anti-alias cut-off)."""
+    from scipy.signal import welch
+
+    lo, hi = max(1.1 * band_hz, 0.26 * rate), 0.38 * rate
+    if not lo < hi:
+        raise PilotdynError(f"the noise-weighted impedance fit measures the noise between 1.1 times the band "
+                            f"({band_hz:g} Hz) and 0.38 times the sample rate ({rate:g} Hz): no such band")
+    f, p = welch(x - x.mean(), fs=rate, nperseg=min(x.size, 512))
+    k = (f > lo) & (f < hi)
+    return float(np.sqrt(np.mean(p[k]))) if k.any() else 0.0
+
+
+def _identify_impedance_weighted(mechanism: Mechanism, motion, trim: float, blocks: int, progress,
+                                 forces: dict, extra, instrument_input, covariance: str,
+                                 band_hz: float, passes: int = 6, low_hz: float = 0.3) -> Impedance:
+    """The reduced equations' instrumental-variable fit weighted per frequency by each
+    equation's noise (``identify_impedance(weighting="noise")``).
+
+    On a gyroscope motion the two equations' residual noise has known shapes: the collective
+    equation's is the collective sensor's white angle noise ``s_c`` through the collective's
+    dynamic stiffness, ``|Z_cc(ω)| s_c`` (``Z = K - ω² M + iω R``), which grows as ω² above the
+    collective's resonance; the grip equation's is the integrated gyroscopes' noise ``s_u/ω``
+    through ``|Z_gg(ω)|``; each also gets the other coordinate's noise through the coupling
+    ``|Z_cg(ω)|``. Every term of equation ``i`` (forces, regressors, instruments) is multiplied
+    in the frequency domain by ``1/√S_i(ω)`` between ``low_hz`` and ``band_hz`` (0 outside), the
+    ``Z`` from the previous pass's estimate; the noise densities ``s_c``, ``s_u`` are the motion's
+    own collective coordinate's and grip rate's above the band (:func:`_noise_density`). The
+    weighting is linear and the same on every term, so it leaves the unknowns unchanged.
+
+    The coupling (``K[01]``, ``R[01]``) is taken from the collective equation alone: ``K`` and
+    ``R`` are fitted non-symmetric (:func:`_asymmetric_design`) and the grip equation's own
+    ``K[10]``, ``R[10]`` left out. In the grip equation the coordinate, its rate and its
+    acceleration are all the same gyroscopes' integral and derivative: their errors are one
+    error, which the instruments do not remove (``R[10]`` +40 % on the virtual measured test);
+    in the collective equation the grip regressors' noise (the gyroscopes') is independent of
+    the residual's (the collective sensor's). Measured on the virtual measured test (true
+    clock, 6 seeds, ``bench/offdiag.py weighted``): the per-record scatter of every entry falls
+    (K[01] 34 → 23 %, R[01] 72 → 27 %, R[00] 13 → 1.6 %, K[00] 1.4 → 0.3 %) without a bias.
+
+    First order only (the second-order terms' products of noisy coordinates are not weighted
+    consistently). Standard errors: the larger of the instrumental-variable formula's on the
+    weighted (whitened) equations and a delete-one-block jackknife, as the unweighted fit.
+    The first 0.5 s after ``trim`` and the last 1 s are left out (the weighting's wrap-around).
+    """
+    keep = motion.time >= motion.time[0] + trim
+    n = int(keep.sum())
+    rate = 1.0 / float(np.median(np.diff(motion.time)))
+    edge = int(round(rate))
+    if n - 2 * edge < 4 * blocks:
+        raise PilotdynError(f"the record has {n} samples after the {trim} s start-up, too few for the "
+                            f"noise-weighted impedance (1 s is left out at either end)")
+    if not 0.0 < band_hz < 0.5 * rate:
+        raise PilotdynError(f"impedance band must be between 0 and {0.5 * rate:g} Hz (half the sample rate), "
+                            f"got {band_hz}")
+    q, v, a = motion.q[keep], motion.v[keep], motion.a[keep]
+    if "f" in forces:
+        f = forces["f"]
+    else:
+        f = reduced_forces(mechanism, q, v, a, motion.seat_acceleration[keep], progress=progress)
+        forces["f"] = f
+    data = mechanism.model.createData()
+    q0 = mechanism.q0()
+    Nz = tangent_map(mechanism, q0)
+    M = Nz.T @ pin.crba(mechanism.model, data, q0) @ Nz
+    M = 0.5 * (M + M.T)
+    b = _seat_input(mechanism)
+    X0 = _asymmetric_design(q[:, _IND], v[:, _IND])[:, :, 2:]     # the weighting removes the constant
+    nu = X0.shape[2]
+    s_c = _noise_density(q[:, COLLECTIVE], rate, band_hz)
+    s_u = _noise_density(v[:, GRIP], rate, band_hz)
+    freqs = np.fft.rfftfreq(n, 1.0 / rate)
+    w = 2.0 * np.pi * np.maximum(freqs, 1e-9)
+    inside = (freqs >= low_hz) & (freqs <= band_hz)
+    sl = slice(edge, n - edge)
+
+    def weighting(theta):
+        K, R = _sym(theta[[0, 1, 3]]), _sym(theta[[4, 5, 7]])
+        zcc = np.abs(K[0, 0] - M[0, 0] * w**2 + 1j * w * R[0, 0])
+        zgg = np.abs(K[1, 1] - M[1, 1] * w**2 + 1j * w * R[1, 1])
+        zcg = np.abs(K[0, 1] - M[0, 1] * w**2 + 1j * w * R[0, 1])
+        s_g2 = (s_u / w) ** 2                                        # the grip coordinate's noise
+        W = np.vstack([1.0 / np.sqrt(zcc**2 * s_c**2 + zcg**2 * s_g2 + 1e-300),
+                       1.0 / np.sqrt(zgg**2 * s_g2 + zcg**2 * s_c**2 + 1e-300)])
+        W[:, ~inside] = 0.0
+        W /= np.sqrt(np.mean(W**2, axis=1, keepdims=True))
+
+        def apply(x):                                                # x: (2, n, m)
+            return np.fft.irfft(np.fft.rfft(x, axis=1) * W[:, :, None], n=n, axis=1)[:, sl]
+        return apply
+
+    # start: the unweighted first-order fit on the band-limited equations
+    start = _identify_impedance(mechanism, motion, trim, blocks, "iv", False, 8, forces, None,
+                                instrument_input, "iv", band_hz)
+    K0, R0 = start.stiffness, start.damping
+    theta = np.r_[K0[0, 0], K0[0, 1], K0[1, 0], K0[1, 1], R0[0, 0], R0[0, 1], R0[1, 0], R0[1, 1]]
+    u_in = motion.seat_acceleration if instrument_input is None else instrument_input
+    y0 = f.T[:, :, None]
+    bar = progress_bar(float(passes), progress, desc="impedance (noise-weighted)", unit="passes")
+    with bar:
+        for _ in range(passes):
+            sim = _simulated_instruments(M, _sym(theta[[0, 1, 3]]), _sym(theta[[4, 5, 7]]), b, motion.time, u_in)
+            if sim is None:                                          # not a stable arm: keep the unweighted fit
+                from dataclasses import replace
+
+                return replace(start, method=start.method + "-linear (noise weighting left: unstable estimate)")
+            apply = weighting(theta)
+            X, y, Z = apply(X0), apply(y0)[:, :, 0], apply(_asymmetric_design(sim[0][keep], sim[1][keep])[:, :, 2:])
+            m = X.shape[1]
+            scale = np.linalg.norm(X.reshape(2 * m, nu), axis=0)
+            Xs, Zs, ys = X.reshape(2 * m, nu) / scale, Z.reshape(2 * m, nu) / scale, y.reshape(-1)
+            ZX = Zs.T @ Xs
+            theta = np.linalg.solve(ZX, Zs.T @ ys) / scale
+            bar.update(1)
+    resid = np.einsum("inp,p->in", X, theta) - y
+    rms = np.sqrt(np.mean(resid**2, axis=1))
+    # the two equations are separate blocks of the asymmetric fit: each its own residual variance
+    wr = 1.0 / np.where(rms > 0, rms, 1.0)
+    Zw = (Z * wr[:, None, None]).reshape(2 * m, nu) / scale
+    Xw = (X * wr[:, None, None]).reshape(2 * m, nu) / scale
+    ZXw = Zw.T @ Xw
+    ZXinv = np.linalg.inv(ZXw)
+    cov = (ZXinv @ (Zw.T @ Zw) @ ZXinv.T) / np.outer(scale, scale)
+    edges = np.linspace(0, m, blocks + 1).astype(int)
+    Xs3, Zs3, y2 = Xs.reshape(2, m, nu), Zs.reshape(2, m, nu), ys.reshape(2, m)
+    jack = []
+    for k in range(blocks):
+        keep_b = np.ones(m, dtype=bool)
+        keep_b[edges[k]:edges[k + 1]] = False
+        Xb, Zb = Xs3[:, keep_b].reshape(-1, nu), Zs3[:, keep_b].reshape(-1, nu)
+        jack.append(np.linalg.solve(Zb.T @ Xb, Zb.T @ y2[:, keep_b].reshape(-1)) / scale)
+    jack = np.array(jack)
+    cov_jack = (blocks - 1) / blocks * (jack - jack.mean(axis=0)).T @ (jack - jack.mean(axis=0))
+    idx = _FROM_COLLECTIVE
+    se = np.sqrt(np.maximum(np.diag(cov), np.diag(cov_jack)))[idx]
+    t6 = theta[idx]
+    K, R = _sym(t6[:3]), _sym(t6[3:])
+    kc, rc = collective_impedance(K, R)
+    G = np.zeros((2, 6))
+    for j in range(6):
+        h = 1e-6 * max(abs(t6[j]), 1e-3)
+        e = np.zeros(6)
+        e[j] = h
+        G[:, j] = (np.array(collective_impedance(_sym((t6 + e)[:3]), _sym((t6 + e)[3:])))
+                   - np.array(collective_impedance(_sym((t6 - e)[:3]), _sym((t6 - e)[3:])))) / (2 * h)
+    c6, j6 = cov[np.ix_(idx, idx)], cov_jack[np.ix_(idx, idx)]
+    se_c = np.sqrt(np.maximum(np.diag(G @ c6 @ G.T), np.diag(G @ j6 @ G.T)))
+    response = None
+    if extra is not None:
+        E = apply(np.asarray(extra, dtype=float)).reshape(2 * m, -1)
+        response = (np.linalg.solve(ZX, Zs.T @ E) / scale[:, None])[idx]
+    return Impedance(stiffness=K, damping=R, stiffness_stderr=_sym(se[:3]), damping_stderr=_sym(se[3:]),
+                     static=start.static.copy(), mass=M,
+                     collective={"stiffness": kc, "damping": rc, "stiffness_stderr": float(se_c[0]),
+                                 "damping_stderr": float(se_c[1]),
+                                 "meaning": "quasi-static moment about the hinge per collective rotation, "
+                                            "the hand free to turn on the handle (grip condensed out)"},
+                     residual_rms=rms, condition_number=float(np.linalg.cond(Xs)), n_samples=m,
+                     method="reduced-equations-iv-noise-weighted", response=response, band_hz=band_hz,
+                     covariance=_scaled_covariance(j6 if covariance == "jackknife" else c6, se))
 
 
 def _equation_filter(time: np.ndarray, band_hz: float | None):

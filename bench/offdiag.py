@@ -32,8 +32,9 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   (``--families``, default ``gyro-noise,realistic``; true clock);
 * ``collective-sensor``: ``realistic`` with the collective sensor of ``COLLECTIVE_SENSORS``
   (bits, noise), imported as it is, through the plain route: what the off-diagonal needs of it;
-* ``weighted``: a prototype fit (``_noise_weighted_iv``, not the library's) that weights each
-  equation per frequency by its residual's modelled noise, against the library's (true clock);
+* ``weighted``: a prototype fit (``_noise_weighted_iv``, with variants the library does not
+  have) that weights each equation per frequency by its residual's modelled noise, against the
+  library's unweighted fit and its default (true clock);
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
   errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
@@ -334,8 +335,10 @@ def lowpass(b: Bench, names, seeds):
             inner = slice(int(6 * exp.sample_rate), -int(2 * exp.sample_rate))
             for label, m in (("25 Hz, equations over the whole band (the old default)",
                               replace(gyro_motion(mech, exp, lowpass_hz=25.0), band_hz=None)),
-                             (f"{0.4 * exp.sample_rate:g} Hz, equations to {motion.band_hz:.3g} Hz (default)", motion)):
-                rows.setdefault(label, []).append(b.error(mech, m))
+                             (f"{0.4 * exp.sample_rate:g} Hz, equations to {motion.band_hz:.3g} Hz", motion)):
+                # unweighted both: the low-pass and the band alone (the noise weighting is the `weighted` mode's)
+                rows.setdefault(label, []).append(
+                    100 * (_vec(identify_impedance(mech, m, weighting="none")) - b.truth) / np.abs(b.truth))
                 e = sosfiltfilt(sos, m.a[:, col] - a_true[:, col])[inner]
                 t = sosfiltfilt(sos, a_true[:, col])[inner]
                 band.setdefault(label, []).append(np.sqrt(np.mean(e**2)) / np.sqrt(np.mean(t**2)))
@@ -456,14 +459,17 @@ def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes
 
 
 def weighted(b: Bench, names, seeds):
-    """The prototype :func:`_noise_weighted_iv` against the library's fit, true clock."""
+    """The prototype :func:`_noise_weighted_iv` against the library's fits (unweighted, and its
+    default since 2026-12-24, noise-weighted with the coupling from the collective equation),
+    true clock."""
     print(_header("true clock; impedance fit (mean ± SD over seeds)"))
     for fam in names:
         rows = {}
         for s in seeds:
             mech, exp, motion, _ = b.motion(b.variant(fam, s, clock=True))
-            lib = _vec(identify_impedance(mech, motion))
-            rows.setdefault("the library's (the plain route)", []).append(100 * (lib - b.truth) / np.abs(b.truth))
+            lib = _vec(identify_impedance(mech, motion, weighting="none"))
+            rows.setdefault("the library's, unweighted", []).append(100 * (lib - b.truth) / np.abs(b.truth))
+            rows.setdefault("the library's default (noise-weighted)", []).append(b.error(mech, motion))
             for label, snr, coupling in (("noise-weighted (prototype)", False, "both"),
                                          ("noise- and grip-SNR-weighted (prototype)", True, "both"),
                                          ("noise-weighted, coupling from the collective equation (prototype)", False,

@@ -473,7 +473,9 @@ def weighted(b: Bench, names, seeds):
             for label, snr, coupling in (("noise-weighted (prototype)", False, "both"),
                                          ("noise- and grip-SNR-weighted (prototype)", True, "both"),
                                          ("noise-weighted, coupling from the collective equation (prototype)", False,
-                                          "collective")):
+                                          "collective"),
+                                         ("noise- and grip-SNR-weighted, coupling from the collective equation "
+                                          "(prototype)", True, "collective")):
                 th = _noise_weighted_iv(mech, motion, exp, lib, grip_snr=snr, coupling=coupling)
                 rows.setdefault(label, []).append(100 * (th - b.truth) / np.abs(b.truth))
         for k, e in rows.items():

@@ -29,6 +29,12 @@ Gravity and the preload are never modelled: their geometric stiffness is measure
 equations are weighted by the inverse of their residual variance (two passes). Standard
 errors: the larger of the least-squares one and a delete-one-block jackknife over 10 blocks,
 as for the per-joint law.
+
+On a motion whose accelerations are differentiated sensor signals (the gyroscope motion, which
+carries its band, ``Motion.band_hz``) the equations are band-limited to it and, by default,
+weighted per frequency by each equation's modelled noise with the coupling read from the
+collective equation (``reduced-equations-iv-noise-weighted``, :func:`_identify_impedance_weighted`;
+docs/identification.md, docs/measured.md).
 """
 
 from __future__ import annotations

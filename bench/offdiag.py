@@ -260,8 +260,9 @@ def accelerometers(b: Bench, names, seeds):
                 return accelerometer_accelerations(mech, e, motion, b.gravity, iterations=iterations)
 
             rows.setdefault("the gyroscopes (the plain route)", []).append(b.error(mech, motion))
-            a_acc = acc()[0].a
-            rows.setdefault("the accelerometers, true mounting", []).append(b.error(mech, replace(motion, a=a_acc)))
+            acc_motion = acc()[0]                                    # source "...+acc": the unweighted fit
+            a_acc = acc_motion.a
+            rows.setdefault("the accelerometers, true mounting", []).append(b.error(mech, acc_motion))
             q_true, _, a_true, _ = b.truth_on(exp.time)
             band = butter(4, [0.2, 10.0], btype="bandpass", fs=exp.sample_rate, output="sos")
             # after the rest and off the ends, cut before the band-pass: a differentiated rate's end
@@ -273,7 +274,7 @@ def accelerometers(b: Bench, names, seeds):
                                                                                   COORDINATES.index("grip")]]
                 errors.setdefault(f"band {label}", []).append(np.sqrt(np.mean(err**2, axis=0)))
             rows.setdefault("the accelerometers, true mounting, the simulation's coordinates q", []).append(
-                b.error(mech, replace(motion, q=q_true, a=a_acc)))
+                b.error(mech, replace(acc_motion, q=q_true)))
             held = gyro_motion(mech, exp, crossover_hz=0.15, accelerations="accelerometers", gravity=b.gravity)
             rows.setdefault("the accelerometers, true mounting, grip coordinate held below 0.15 Hz", []).append(
                 b.error(mech, held))

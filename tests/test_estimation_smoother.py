@@ -154,3 +154,16 @@ def test_a_missing_sensor_is_one_message(record):
     one = replace(exp, mounts=tuple(m for m in exp.mounts if m.name == "upper_arm"))
     with pytest.raises(ExperimentFileError, match="missing: imu/forearm"):
         accelerometer_accelerations(mech, one, motion, g)
+
+
+def test_the_impedance_weights_only_the_differentiated_rates_motion(record):
+    """The noise-weighted impedance is built on the gyroscope motion's noise (differentiated
+    rates and collective angle): it is the default for that motion, not for accelerations from
+    the accelerometers (source ``...+acc``), whose noise is another."""
+    from pilotdyn.estimation.impedance import identify_impedance
+
+    exp, mech, g, motion = record
+    acc = gyro_motion(mech, exp, accelerations="accelerometers", gravity=g)
+    assert motion.band_hz is not None and acc.band_hz == motion.band_hz
+    assert identify_impedance(mech, motion).method == "reduced-equations-iv-noise-weighted"
+    assert "noise-weighted" not in identify_impedance(mech, acc).method

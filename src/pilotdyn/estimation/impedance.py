@@ -516,7 +516,9 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
         gyroscope motion's: the seat excitation's band, :func:`pilotdyn.estimation.smoother.excitation_band`),
         none for a motion without one.
     weighting : {'none', 'noise'}, optional
-        ``noise`` (the default for a motion with a band, the gyroscope motion): the first-order
+        ``noise`` (the default for a motion with a band whose accelerations are the differentiated
+        rates, the gyroscope motion; not for accelerations from the accelerometers, source
+        ``...+acc``, whose noise is another): the first-order
         fit with each equation weighted per frequency by the inverse of its residual's modelled
         noise, and the coupling (``K[01]``, ``R[01]``) read from the collective equation alone
         (:func:`_identify_impedance_weighted`; ``order`` is then not used). ``none`` (the
@@ -535,7 +537,10 @@ def identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks: 
     if band_hz is None:
         band_hz = getattr(motion, "band_hz", None)
     if weighting is None:
-        weighting = "noise" if band_hz is not None else "none"
+        # the noise model is the gyroscope motion's (differentiated rates and collective angle);
+        # accelerations from the accelerometers ("+acc") have another, and the weights built on
+        # the first made their fit scatter more (K[01] SD 8 -> 14 %, bench/offdiag.py accelerometers)
+        weighting = "noise" if band_hz is not None and "+acc" not in getattr(motion, "source", "") else "none"
     if weighting not in ("none", "noise"):
         raise PilotdynError(f"impedance weighting must be 'none' or 'noise', got {weighting!r}")
     if weighting == "noise":

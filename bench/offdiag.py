@@ -364,18 +364,6 @@ def collective_sensor(b: Bench, seeds):
         print(_row(label, errs), flush=True)
 
 
-def _asymmetric_design(z, zd):
-    """``f = -(c + K z + R ż)`` with K and R full 2x2 (each equation its own row of them),
-    shape (2, n, 10): columns c0 c1 K00 K01 K10 K11 R00 R01 R10 R11."""
-    n = z.shape[0]
-    X = np.zeros((2, n, 10))
-    X[0, :, 0] = X[1, :, 1] = -1.0
-    for off, x in ((2, z), (6, zd)):
-        X[0, :, off], X[0, :, off + 1] = -x[:, 0], -x[:, 1]
-        X[1, :, off + 2], X[1, :, off + 3] = -x[:, 0], -x[:, 1]
-    return X
-
-
 def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes=6, trim=1.0,
                        coupling="both"):
     """A prototype, not the library's estimator: the reduced equations' instrumental-variable fit
@@ -391,8 +379,8 @@ def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes
     import pinocchio as pin
     from scipy.signal import welch
 
-    from pilotdyn.estimation.impedance import (_design, _seat_input, _simulated_instruments, _sym,
-                                               reduced_forces, tangent_map)
+    from pilotdyn.estimation.impedance import (_asymmetric_design, _design, _seat_input, _simulated_instruments,
+                                               _sym, reduced_forces, tangent_map)
 
     keep = motion.time >= motion.time[0] + trim
     n = int(keep.sum())

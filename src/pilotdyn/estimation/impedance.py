@@ -684,34 +684,11 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
     sigma2 = float(rw @ rw) / max(2 * n - nu, 1)
     ZXinv = np.linalg.inv(ZX)
     cov = (ZXinv @ (Zs.T @ Zs) @ ZXinv.T) / np.outer(scale, scale) * sigma2
-    # jackknife over contiguous blocks in time (both equations of a sample together)
-    edges = np.linspace(0, n, blocks + 1).astype(int)
-    Xs3 = Xs.reshape(2, n, nu)
-    Zs3 = Zs.reshape(2, n, nu)
-    yw2 = yw.reshape(2, n)
-    jack = []
-    for b in range(blocks):
-        m = np.ones(n, dtype=bool)
-        m[edges[b]:edges[b + 1]] = False
-        Xb, Zb, yb = Xs3[:, m].reshape(-1, nu), Zs3[:, m].reshape(-1, nu), yw2[:, m].reshape(-1)
-        jack.append(np.linalg.solve(Zb.T @ Xb, Zb.T @ yb) / scale)
-    jack = np.array(jack)
-    jk_scale = (blocks - 1) / blocks
-    cov_jack = jk_scale * (jack - jack.mean(axis=0)).T @ (jack - jack.mean(axis=0))
+    cov_jack = _block_jackknife(Xs.reshape(2, n, nu), Zs.reshape(2, n, nu), yw.reshape(2, n), scale, blocks)
     se = np.sqrt(np.maximum(np.diag(cov), np.diag(cov_jack)))
     K, R = _sym(theta[2:5]), _sym(theta[5:8])
     kc, rc = collective_impedance(K, R)
-
-    def derived(t):
-        return np.array(collective_impedance(_sym(t[2:5]), _sym(t[5:8])))
-
-    G = np.zeros((2, nu))                                            # delta method for the collective
-    for j in range(8):
-        h = 1e-6 * max(abs(theta[j]), 1e-3)
-        e = np.zeros(nu)
-        e[j] = h
-        G[:, j] = (derived(theta + e) - derived(theta - e)) / (2 * h)
-    se_c = np.sqrt(np.maximum(np.diag(G @ cov @ G.T), np.diag(G @ cov_jack @ G.T)))
+    se_c = _collective_stderr(theta[2:8], cov[2:8, 2:8], cov_jack[2:8, 2:8])
     response = None
     if extra is not None:
         # the last pass is linear in the forces for its weights and instruments: theta = (Z^T X)^-1 Z^T W f
@@ -726,6 +703,38 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
                      residual_rms=rms, condition_number=float(np.linalg.cond(Xs)), n_samples=n,
                      method=method, response=response, band_hz=band_hz,
                      covariance=_scaled_covariance((cov_jack if covariance == "jackknife" else cov)[2:8, 2:8], se[2:8]))
+
+
+def _block_jackknife(X: np.ndarray, Z: np.ndarray, y: np.ndarray, scale: np.ndarray, blocks: int) -> np.ndarray:
+    """Delete-one-block jackknife covariance of an instrumental-variable fit over contiguous
+    blocks in time (both equations of a sample together): ``X``, ``Z`` of shape (2, n, p)
+    (column-scaled regressors and instruments), ``y`` (2, n), ``scale`` (p,) the columns'
+    scales. Returns (p, p), in the unknowns' own units."""
+    n, p = X.shape[1], X.shape[2]
+    edges = np.linspace(0, n, blocks + 1).astype(int)
+    jack = []
+    for k in range(blocks):
+        m = np.ones(n, dtype=bool)
+        m[edges[k]:edges[k + 1]] = False
+        Xb, Zb = X[:, m].reshape(-1, p), Z[:, m].reshape(-1, p)
+        jack.append(np.linalg.solve(Zb.T @ Xb, Zb.T @ y[:, m].reshape(-1)) / scale)
+    jack = np.array(jack)
+    return (blocks - 1) / blocks * (jack - jack.mean(axis=0)).T @ (jack - jack.mean(axis=0))
+
+
+def _collective_stderr(t6: np.ndarray, *covariances: np.ndarray) -> np.ndarray:
+    """Standard errors of the stiffness and damping seen at the collective
+    (:func:`collective_impedance`) by the delta method (central differences) from the entries
+    ``t6 = (K00 K01 K11 R00 R01 R11)`` and their (6, 6) covariances: the largest over them.
+    Returns shape (2,)."""
+    G = np.zeros((2, 6))
+    for j in range(6):
+        h = 1e-6 * max(abs(t6[j]), 1e-3)
+        e = np.zeros(6)
+        e[j] = h
+        G[:, j] = (np.array(collective_impedance(_sym((t6 + e)[:3]), _sym((t6 + e)[3:])))
+                   - np.array(collective_impedance(_sym((t6 - e)[:3]), _sym((t6 - e)[3:])))) / (2 * h)
+    return np.sqrt(np.max([np.diag(G @ c @ G.T) for c in covariances], axis=0))
 
 
 def _asymmetric_design(z: np.ndarray, zd: np.ndarray) -> np.ndarray:
@@ -800,20 +809,12 @@ def _identify_impedance_weighted(mechanism: Mechanism, motion, trim: float, bloc
     if n - 2 * edge < 4 * blocks:
         raise PilotdynError(f"the record has {n} samples after the {trim} s start-up, too few for the "
                             f"noise-weighted impedance (1 s is left out at either end)")
-    if not 0.0 < band_hz < 0.5 * rate:
-        raise PilotdynError(f"impedance band must be between 0 and {0.5 * rate:g} Hz (half the sample rate), "
-                            f"got {band_hz}")
-    q, v, a = motion.q[keep], motion.v[keep], motion.a[keep]
-    if "f" in forces:
-        f = forces["f"]
-    else:
-        f = reduced_forces(mechanism, q, v, a, motion.seat_acceleration[keep], progress=progress)
-        forces["f"] = f
-    data = mechanism.model.createData()
-    q0 = mechanism.q0()
-    Nz = tangent_map(mechanism, q0)
-    M = Nz.T @ pin.crba(mechanism.model, data, q0) @ Nz
-    M = 0.5 * (M + M.T)
+    # start: the unweighted first-order fit on the band-limited equations (it checks the band,
+    # fills the projected forces' cache and gives M_z)
+    start = _identify_impedance(mechanism, motion, trim, blocks, "iv", progress, 8, forces, None,
+                                instrument_input, "iv", band_hz)
+    f, M = forces["f"], start.mass
+    q, v = motion.q[keep], motion.v[keep]
     b = _seat_input(mechanism)
     X0 = _asymmetric_design(q[:, _IND], v[:, _IND])[:, :, 2:]     # the weighting removes the constant
     nu = X0.shape[2]
@@ -839,9 +840,6 @@ def _identify_impedance_weighted(mechanism: Mechanism, motion, trim: float, bloc
             return np.fft.irfft(np.fft.rfft(x, axis=1) * W[:, :, None], n=n, axis=1)[:, sl]
         return apply
 
-    # start: the unweighted first-order fit on the band-limited equations
-    start = _identify_impedance(mechanism, motion, trim, blocks, "iv", False, 8, forces, None,
-                                instrument_input, "iv", band_hz)
     K0, R0 = start.stiffness, start.damping
     theta = np.r_[K0[0, 0], K0[0, 1], K0[1, 0], K0[1, 1], R0[0, 0], R0[0, 1], R0[1, 0], R0[1, 1]]
     u_in = motion.seat_acceleration if instrument_input is None else instrument_input
@@ -871,30 +869,14 @@ def _identify_impedance_weighted(mechanism: Mechanism, motion, trim: float, bloc
     ZXw = Zw.T @ Xw
     ZXinv = np.linalg.inv(ZXw)
     cov = (ZXinv @ (Zw.T @ Zw) @ ZXinv.T) / np.outer(scale, scale)
-    edges = np.linspace(0, m, blocks + 1).astype(int)
-    Xs3, Zs3, y2 = Xs.reshape(2, m, nu), Zs.reshape(2, m, nu), ys.reshape(2, m)
-    jack = []
-    for k in range(blocks):
-        keep_b = np.ones(m, dtype=bool)
-        keep_b[edges[k]:edges[k + 1]] = False
-        Xb, Zb = Xs3[:, keep_b].reshape(-1, nu), Zs3[:, keep_b].reshape(-1, nu)
-        jack.append(np.linalg.solve(Zb.T @ Xb, Zb.T @ y2[:, keep_b].reshape(-1)) / scale)
-    jack = np.array(jack)
-    cov_jack = (blocks - 1) / blocks * (jack - jack.mean(axis=0)).T @ (jack - jack.mean(axis=0))
+    cov_jack = _block_jackknife(Xs.reshape(2, m, nu), Zs.reshape(2, m, nu), ys.reshape(2, m), scale, blocks)
     idx = _FROM_COLLECTIVE
     se = np.sqrt(np.maximum(np.diag(cov), np.diag(cov_jack)))[idx]
     t6 = theta[idx]
     K, R = _sym(t6[:3]), _sym(t6[3:])
     kc, rc = collective_impedance(K, R)
-    G = np.zeros((2, 6))
-    for j in range(6):
-        h = 1e-6 * max(abs(t6[j]), 1e-3)
-        e = np.zeros(6)
-        e[j] = h
-        G[:, j] = (np.array(collective_impedance(_sym((t6 + e)[:3]), _sym((t6 + e)[3:])))
-                   - np.array(collective_impedance(_sym((t6 - e)[:3]), _sym((t6 - e)[3:])))) / (2 * h)
     c6, j6 = cov[np.ix_(idx, idx)], cov_jack[np.ix_(idx, idx)]
-    se_c = np.sqrt(np.maximum(np.diag(G @ c6 @ G.T), np.diag(G @ j6 @ G.T)))
+    se_c = _collective_stderr(t6, c6, j6)
     response = None
     if extra is not None:
         E = apply(np.asarray(extra, dtype=float)).reshape(2 * m, -1)

@@ -84,8 +84,8 @@ def gyro_motion(mechanism: Mechanism, experiment, crossover_hz: float = 0.05,
         the sample rate, the import's own anti-alias cut-off (40 Hz on an Xsens record at
         100 Hz), so that it removes nothing of the motion the record still holds. A lower cut
         is a distortion of the accelerations the identification cannot see: the 25 Hz of
-        earlier versions removed 14 % of the motion at 20 Hz and biased the impedance's
-        off-diagonal by +9 % (K[01]) and -14 % (R[01]) on records whose only imperfection is
+        earlier versions cut 8 % of the collective's 15-25 Hz motion and biased the impedance's
+        off-diagonal by +9.3 % (K[01]) and -12.4 % (R[01]) on records whose only imperfection is
         the gyroscopes' noise (docs/measured.md, "The accelerations' low-pass").
     noise_above_hz : float
         Hz, the gyroscopes' white noise is measured above this frequency (above the band).
@@ -305,7 +305,6 @@ def accelerometer_accelerations(mechanism: Mechanism, experiment, motion: Motion
     mounts : tuple of ImuMount
         The mountings the accelerations were computed with.
     """
-    from dataclasses import replace
     from scipy.spatial.transform import Rotation
 
     t = experiment.time

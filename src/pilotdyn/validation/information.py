@@ -1,0 +1,179 @@
+"""The information limit of one record on the arm's impedance (issue 17: how far a number can
+be trusted, and what test would pin it down).
+
+The impedance on the independent coordinates ``z = (collective, grip)`` is fitted from the
+record's two channels that carry it, the collective angle ``z_c`` (the collective sensor,
+fused with the gyroscopes) and the grip rate ``ż_g`` (the gyroscopes). Near ``q0`` the arm is
+the linear reduced model driven by the seat,
+
+    Z(ω) z(ω) = b a(ω),        Z(ω) = K - ω² M + iω R
+
+(``M``, ``K``, ``R`` of shape (2, 2), ``b`` (2, 3) the reduced force per unit seat acceleration,
+``a`` the measured seat acceleration). With errors ``e = (e_c, e_g)`` on the two channels that
+are Gaussian, stationary and independent of the seat input, with auto- and cross-spectra
+``S(ω)`` (2 x 2), the Fisher information of one record on the six entries
+``θ = (K00, K01, K11, R00, R01, R11)`` is, in the frequency domain (Whittle),
+
+    F = Σ_k 2 Re( D_kᴴ Σ_k⁻¹ D_k ),     D_k = ∂(z_c, iω z_g)/∂θ at ω_k,
+    ∂z/∂θ_p = -Z⁻¹ (∂Z/∂θ_p) z,        Σ_k = S(ω_k) n f_s / 2
+
+(``n`` samples at ``f_s``; ``S`` one-sided) and ``F⁻¹`` bounds the covariance of every unbiased
+estimator of ``θ`` from those channels (Cramér-Rao). For errors that are not Gaussian it is
+the covariance of the best linear unbiased estimator with those spectra (Gauss-Markov): every
+least-squares, instrumental-variable or weighted fit of pilotdyn is one of those. ``M`` and
+``b`` are taken as known (they come from the body model) and the seat acceleration as exact,
+so the bound is a floor: the record cannot tell the entries better, whatever the estimator
+does with it.
+
+On a simulated record the error spectra are measured, not modelled: the record's channels
+minus the simulation's own, by Welch's method. That is what makes the bound one of the chain,
+not of an idealised sensor (the collective equation's in-band residual is 12-34 times what a
+white-noise model of the sensors predicts on the virtual measured test, docs/measured.md).
+``bench/offdiag.py bound`` and ``pilotdyn design`` (the impedance requirements) report it
+beside the fit's own scatter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import PilotdynError
+
+__all__ = ["ImpedanceBound", "impedance_bound", "ENTRIES"]
+
+#: the impedance's independent entries, the order of :attr:`ImpedanceBound.stderr`
+ENTRIES = ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]")
+_SYM = ((0, 0), (0, 1), (1, 1))
+
+
+@dataclass(frozen=True)
+class ImpedanceBound:
+    """The information limit of one record on the impedance.
+
+    Attributes
+    ----------
+    covariance : ndarray of shape (6, 6)
+        ``F⁻¹`` of the entries :data:`ENTRIES` (N m/rad for ``K``, N m s/rad for ``R``).
+    stderr : ndarray of shape (6,)
+        Its square-rooted diagonal: the smallest standard deviation of an unbiased estimate of
+        each entry from this record.
+    percent : ndarray of shape (6,)
+        ``stderr`` in % of each entry's magnitude (of the model the bound was evaluated at).
+    n_samples : int
+        Samples of the record used.
+    frequencies : tuple of float
+        Hz, the lowest and highest frequency summed.
+    """
+
+    covariance: np.ndarray
+    stderr: np.ndarray
+    percent: np.ndarray
+    n_samples: int
+    frequencies: tuple
+
+    def records_for(self, target_percent: float) -> np.ndarray:
+        """Records whose mean can reach a standard error of ``target_percent`` at best,
+        ``ceil((percent / target)²)`` (at least 1), shape (6,)."""
+        return np.maximum(1, np.ceil((self.percent / float(target_percent)) ** 2)).astype(int)
+
+
+def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray, seat_input: np.ndarray,
+                    time: np.ndarray, seat_acceleration: np.ndarray, collective_error: np.ndarray,
+                    grip_rate_error: np.ndarray, low_hz: float = 0.3, high_hz: float | None = None,
+                    nperseg: int = 256, cross: bool = True) -> ImpedanceBound:
+    """The Cramér-Rao (Gauss-Markov) bound of one record on the impedance (module docstring).
+
+    Parameters
+    ----------
+    mass : ndarray of shape (2, 2)
+        kg m², the reduced inertia ``M_z`` at ``q0`` (``Impedance.mass``).
+    stiffness, damping : ndarray of shape (2, 2)
+        N m/rad, N m s/rad: the impedance the bound is evaluated at (the law's, on a simulated
+        record).
+    seat_input : ndarray of shape (2, 3)
+        N m per m/s², ``b`` (the reduced force per unit seat acceleration, world axes).
+    time : ndarray of shape (n,)
+        s, uniform.
+    seat_acceleration : ndarray of shape (n, 3)
+        m/s², world: the input that drives the model.
+    collective_error : ndarray of shape (n,)
+        rad: the record's collective coordinate minus the true one.
+    grip_rate_error : ndarray of shape (n,)
+        rad/s: the record's grip rate minus the true one.
+    low_hz : float
+        Hz, the lowest frequency summed (the fit's lower band edge; below it the grip
+        coordinate is the smoother's high-pass).
+    high_hz : float, optional
+        Hz, the highest (default 0.4 times the sample rate, the import's anti-alias cut-off).
+    nperseg : int
+        Samples per Welch segment of the error spectra.
+    cross : bool
+        With the two errors' cross-spectrum (default); ``False`` takes them as independent.
+
+    Returns
+    -------
+    ImpedanceBound
+
+    Raises
+    ------
+    PilotdynError
+        Arrays of mismatched shapes, a non-uniform or too short record, or an empty band.
+    """
+    t = np.asarray(time, dtype=float)
+    a = np.asarray(seat_acceleration, dtype=float)
+    ec, eg = np.asarray(collective_error, dtype=float), np.asarray(grip_rate_error, dtype=float)
+    n = t.size
+    if a.shape != (n, 3) or ec.shape != (n,) or eg.shape != (n,):
+        raise PilotdynError(f"impedance bound: time {t.shape}, seat acceleration {a.shape}, errors "
+                            f"{ec.shape} and {eg.shape} do not match (n,), (n, 3), (n,), (n,)")
+    if n < 2 * nperseg:
+        raise PilotdynError(f"impedance bound: {n} samples, fewer than two Welch segments of {nperseg}")
+    dt = np.diff(t)
+    if np.ptp(dt) > 1e-6 * np.median(dt):
+        raise PilotdynError("impedance bound: the time base is not uniform")
+    rate = 1.0 / float(np.median(dt))
+    high = 0.4 * rate if high_hz is None else float(high_hz)
+    M, K, R = (np.asarray(x, dtype=float) for x in (mass, stiffness, damping))
+    b = np.asarray(seat_input, dtype=float)
+    from scipy.signal import csd
+
+    # error spectra (one-sided), interpolated on the record's DFT bins
+    ec, eg = ec - ec.mean(), eg - eg.mean()
+    f_w, pcc = csd(ec, ec, fs=rate, nperseg=nperseg)
+    _, pgg = csd(eg, eg, fs=rate, nperseg=nperseg)
+    _, pcg = csd(ec, eg, fs=rate, nperseg=nperseg)
+    freqs = np.fft.rfftfreq(n, 1.0 / rate)
+    k = np.nonzero((freqs >= low_hz) & (freqs <= high))[0]
+    if k.size == 0:
+        raise PilotdynError(f"impedance bound: no frequency between {low_hz:g} and {high:g} Hz")
+    w = 2.0 * np.pi * freqs[k]
+    Scc = np.interp(freqs[k], f_w, pcc.real)
+    Sgg = np.interp(freqs[k], f_w, pgg.real)
+    Scg = (np.interp(freqs[k], f_w, pcg.real) + 1j * np.interp(freqs[k], f_w, pcg.imag)) if cross \
+        else np.zeros(k.size, complex)
+    Sig = np.empty((k.size, 2, 2), complex)
+    Sig[:, 0, 0], Sig[:, 1, 1], Sig[:, 0, 1], Sig[:, 1, 0] = Scc, Sgg, Scg, np.conj(Scg)
+    Sig *= n * rate / 2.0                                            # E|DFT|² of the errors
+    A = np.fft.rfft(a - a.mean(axis=0), axis=0)[k]                   # (m, 3)
+    Z = K[None] - w[:, None, None] ** 2 * M[None] + 1j * w[:, None, None] * R[None]   # (m, 2, 2)
+    z = np.linalg.solve(Z, (A @ b.T)[:, :, None])                    # (m, 2, 1), Z z = b a
+    D = np.empty((k.size, 2, 6), complex)
+    for p in range(6):
+        E = np.zeros((2, 2))
+        i, j = _SYM[p % 3]
+        E[i, j] = E[j, i] = 1.0
+        dZ = E[None] * (1.0 if p < 3 else 1j * w[:, None, None])
+        dz = -np.linalg.solve(Z, dZ @ z)[:, :, 0]                    # ∂z/∂θ_p = -Z⁻¹ ∂Z z
+        D[:, 0, p], D[:, 1, p] = dz[:, 0], 1j * w * dz[:, 1]         # (z_c, ż_g)
+    F = 2.0 * np.real(np.einsum("kip,kiq->pq", D.conj(), np.linalg.solve(Sig, D)))
+    try:
+        cov = np.linalg.inv(F)
+    except np.linalg.LinAlgError:
+        raise PilotdynError(f"impedance bound: the record carries no information on the impedance between "
+                            f"{freqs[k[0]]:g} and {freqs[k[-1]]:g} Hz (no seat input there?)") from None
+    se = np.sqrt(np.diag(cov))
+    theta = np.array([K[0, 0], K[0, 1], K[1, 1], R[0, 0], R[0, 1], R[1, 1]])
+    return ImpedanceBound(covariance=cov, stderr=se, percent=100.0 * se / np.abs(theta), n_samples=n,
+                          frequencies=(float(freqs[k[0]]), float(freqs[k[-1]])))

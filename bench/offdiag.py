@@ -39,6 +39,11 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
 * ``weighted``: a prototype fit (``_noise_weighted_iv``, with variants the library does not
   have) that weights each equation per frequency by its residual's modelled noise, against the
   library's unweighted fit and its default (true clock);
+* ``bound``: the information limit of each record on the impedance
+  (``validation.information.motion_bound``: the Cramér-Rao bound of its collective angle and
+  grip rate, with their error spectra measured against the simulation) beside the plain
+  route's scatter over the seeds, the standard error a 10 records' mean could reach at best,
+  and the records a 5 % standard error needs at best (``--families``, default ``realistic``);
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
   errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
@@ -436,6 +441,29 @@ def gyro_noise(b: Bench, seeds):
             print(_row(f"{dps:g}, share {np.mean(shares):.2f}: {k}", e), flush=True)
 
 
+def bound(b: Bench, names, seeds):
+    """The information limit of each record on the impedance against the plain route's scatter
+    (``validation.information.motion_bound``: the Cramér-Rao bound of the record's collective
+    angle and grip rate with their measured error spectra, records imported as they are)."""
+    from pilotdyn.io.measured import exported_truth
+    from pilotdyn.validation.information import motion_bound
+
+    print("| family | entry | plain route, mean ± SD % | bound, SD % (mean over seeds) | fit SD / bound | "
+          "10 records' mean at the bound: SE % | records for a 5 % SE at the bound |\n|---|---|---|---|---|---|---|")
+    for fam in names:
+        errs, bounds = [], []
+        for s in seeds:
+            mech, exp, motion, _ = b.motion(b.exported(fam, s))
+            errs.append(b.error(mech, motion))
+            q, v = exported_truth(b.sim, imperfections(fam), motion.time)
+            bounds.append(motion_bound(mech, b.sim.truth.law, b.gravity, motion, q, v).percent)
+        errs, bd = np.array(errs), np.mean(bounds, axis=0)
+        sd = errs.std(axis=0, ddof=1) if len(errs) > 1 else np.full(6, np.nan)
+        for j, lab in enumerate(LABELS):
+            print(f"| {fam} | {lab} | {errs[:, j].mean():+.1f} ± {sd[j]:.1f} | {bd[j]:.2f} | {sd[j] / bd[j]:.2f} | "
+                  f"{bd[j] / np.sqrt(10):.2f} | {int(max(1, np.ceil((bd[j] / 5.0) ** 2)))} |", flush=True)
+
+
 def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes=6, trim=1.0,
                        coupling="both"):
     """A prototype, not the library's estimator: the reduced equations' instrumental-variable fit
@@ -585,7 +613,7 @@ def cli():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("mode", choices=("families", "oracle", "swap", "shift", "accelerometers", "lowpass",
                                     "collective-sensor", "xsens-rate", "gyro-noise", "weighted",
-                                    "measured"))
+                                    "bound", "measured"))
     p.add_argument("folder", nargs="?", help="measured: bench/measured.py's output folder")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--first-seed", type=int, default=0)
@@ -617,6 +645,8 @@ def cli():
         gyro_noise(b, seeds)
     elif a.mode == "weighted":
         weighted(b, names, seeds)
+    elif a.mode == "bound":
+        bound(b, names, seeds)
     else:
         shift(b, names, seeds)
 

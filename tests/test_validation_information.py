@@ -98,3 +98,26 @@ def test_bound_refuses_mismatched_or_short_records():
         impedance_bound(M, K, R, B, t, a, *np.random.default_rng(0).standard_normal((2, N)), low_hz=60.0, high_hz=70.0)
     with pytest.raises(PilotdynError, match="no information"):
         impedance_bound(M, K, R, B, t, a, *np.random.default_rng(0).standard_normal((2, N)))
+
+
+def test_a_clock_error_is_systematic_not_noise():
+    """A 2 ms shift of the collective channel (an error coherent with the seat input: a bias of
+    the record, not scatter) is taken out of the spectra by default: the bound is then the
+    white noise's alone within 10 %; kept, it is larger."""
+    rng = np.random.default_rng(8)
+    a = _seat(rng)
+    t = np.arange(N) / RATE
+    f = np.fft.rfftfreq(N, 1 / RATE)
+    zc_f, _ = _channels(np.r_[K[0, 0], K[0, 1], K[1, 1], R[0, 0], R[0, 1], R[1, 1]],
+                        np.fft.rfft(a, axis=0)[1:], 2 * np.pi * f[1:])
+    rate_c = np.fft.irfft(np.r_[0, 1j * 2 * np.pi * f[1:] * zc_f], n=N)   # true collective rate
+    ec, eg = SIG_C * rng.standard_normal(N), SIG_G * rng.standard_normal(N)
+    shifted = ec + 2e-3 * rate_c
+    assert np.std(2e-3 * rate_c) > 3 * SIG_C
+    noise = impedance_bound(M, K, R, B, t, a, ec, eg)
+    removed = impedance_bound(M, K, R, B, t, a, shifted, eg)
+    kept = impedance_bound(M, K, R, B, t, a, shifted, eg, systematic="keep")
+    np.testing.assert_allclose(removed.stderr, noise.stderr, rtol=0.1)
+    assert np.all(kept.stderr[[0, 1, 3, 4]] > 1.5 * noise.stderr[[0, 1, 3, 4]])
+    with pytest.raises(PilotdynError, match="systematic"):
+        impedance_bound(M, K, R, B, t, a, ec, eg, systematic="drop")

@@ -54,7 +54,7 @@ from ..progress import progress_bar
 
 __all__ = ["Impedance", "REDUCED_COORDINATES", "tangent_map", "reduced_configuration",
            "impedance_of_law", "identify_impedance", "seat_acceleration_from_position", "collective_impedance",
-           "reduced_forces", "format_impedance", "default_weighting", "default_coupling", "COLLECTIVE_SHARE_MIN"]
+           "reduced_forces", "seat_input", "format_impedance", "default_weighting", "default_coupling", "COLLECTIVE_SHARE_MIN"]
 
 #: The independent coordinates z, in this order (names of :data:`pilotdyn.model.mechanism.COORDINATES`).
 REDUCED_COORDINATES = ("collective", "grip")
@@ -395,9 +395,19 @@ def _design(z: np.ndarray, zd: np.ndarray) -> np.ndarray:
     return X.reshape(2 * n, 18)
 
 
-def _seat_input(mechanism: Mechanism) -> np.ndarray:
-    """``b`` (2, 3): the reduced force per unit seat acceleration at ``q0``, N m per m/s^2
-    (``M_z z̈ + R_z ż + K_z z = b a_seat`` to first order)."""
+def seat_input(mechanism: Mechanism) -> np.ndarray:
+    """The reduced force per unit seat acceleration at ``q0``.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+
+    Returns
+    -------
+    ndarray of shape (2, 3)
+        ``b``, N m per m/s^2, columns the world axes of the seat acceleration
+        (``M_z z̈ + R_z ż + K_z z = b a_seat`` to first order).
+    """
     model = mechanism.model
     data = model.createData()
     q0 = mechanism.q0()
@@ -731,7 +741,7 @@ def _identify_impedance(mechanism: Mechanism, motion, trim: float = 1.0, blocks:
         w_used = w
         w = 1.0 / np.where(rms > 0, rms, 1.0)
         if estimator == "iv" and it >= 1:
-            sim = _simulated_instruments(M, _sym(theta[2:5]), _sym(theta[5:8]), _seat_input(mechanism),
+            sim = _simulated_instruments(M, _sym(theta[2:5]), _sym(theta[5:8]), seat_input(mechanism),
                                          motion.time, motion.seat_acceleration if instrument_input is None
                                          else instrument_input)
             if sim is None:                                          # unstable first estimate: keep LS
@@ -882,7 +892,7 @@ def _identify_impedance_weighted(mechanism: Mechanism, motion, trim: float, bloc
                                 instrument_input, "iv", band_hz)
     f, M = forces["f"], start.mass
     q, v = motion.q[keep], motion.v[keep]
-    b = _seat_input(mechanism)
+    b = seat_input(mechanism)
     if coupling == "collective":
         def design(z, zd):                                           # K00 K01 K10 K11 R00 R01 R10 R11
             return _asymmetric_design(z, zd)[:, :, 2:]               # (the weighting removes the constant)

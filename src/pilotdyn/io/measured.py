@@ -49,7 +49,7 @@ from .files import atomic_path, read_toml, write_json
 from .importer import global_to_world
 from .xsens import write_xsens
 
-__all__ = ["ExportedSet", "export_measured", "load_imperfections"]
+__all__ = ["ExportedSet", "export_measured", "exported_truth", "load_imperfections"]
 
 #: Device ids written in the headers and file names (MT Manager names files ..._<id>.txt).
 DEVICE_IDS = {"upper_arm": "00300A11", "forearm": "00300A12"}
@@ -267,6 +267,36 @@ def _with_rest(experiment, static_duration: float) -> _RigRecord:
                       seat_position=np.vstack([np.repeat(experiment.seat_position[:1], n_static, axis=0),
                                                experiment.seat_position]),
                       seat_acceleration=np.vstack([np.zeros((n_static, 3)), experiment.seat_acceleration]))
+
+
+def exported_truth(experiment, imperfections: Imperfections, time: np.ndarray) -> tuple:
+    """The simulation's own motion on the time base of its measured set as imported.
+
+    The export puts ``imperfections.static_duration`` s at rest in ``q0`` before the record and
+    times everything from the Xsens trigger, which the import keeps as its time base: this
+    is what the imported record's motion is scored against (the information limit,
+    :func:`pilotdyn.validation.information.motion_bound`).
+
+    Parameters
+    ----------
+    experiment : Experiment
+        The simulated experiment that was exported (with its truth).
+    imperfections : Imperfections
+        The rig it was exported with (its ``static_duration``).
+    time : ndarray of shape (n,)
+        s, the imported record's time base.
+
+    Returns
+    -------
+    q, v : ndarray of shape (n, 8)
+        rad and rad/s, linearly interpolated (held at the ends).
+    """
+    rec = _with_rest(experiment, imperfections.static_duration)
+    t = np.asarray(time, dtype=float)
+
+    def on(x):
+        return np.column_stack([np.interp(t, rec.time, x[:, j]) for j in range(x.shape[1])])
+    return on(rec.q), on(rec.v)
 
 
 def _rest_samples(imp: Imperfections) -> slice:

@@ -38,10 +38,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import csd
 
 from ..errors import PilotdynError
 
-__all__ = ["ImpedanceBound", "impedance_bound", "ENTRIES"]
+__all__ = ["ImpedanceBound", "impedance_bound", "motion_bound", "ENTRIES"]
 
 #: the impedance's independent entries, the order of :attr:`ImpedanceBound.stderr`
 ENTRIES = ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]")
@@ -82,7 +83,8 @@ class ImpedanceBound:
 def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray, seat_input: np.ndarray,
                     time: np.ndarray, seat_acceleration: np.ndarray, collective_error: np.ndarray,
                     grip_rate_error: np.ndarray, low_hz: float = 0.3, high_hz: float | None = None,
-                    nperseg: int = 256, cross: bool = True) -> ImpedanceBound:
+                    nperseg: int = 256, cross: bool = True,
+                    systematic: str = "remove") -> ImpedanceBound:
     """The Cramér-Rao (Gauss-Markov) bound of one record on the impedance (module docstring).
 
     Parameters
@@ -111,6 +113,13 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         Samples per Welch segment of the error spectra.
     cross : bool
         With the two errors' cross-spectrum (default); ``False`` takes them as independent.
+    systematic : {'remove', 'keep'}
+        ``remove`` (default): the part of the errors that is a linear combination of the arm's
+        own motion (the model's ``z``, ``ż``, ``z̈`` driven by the seat: a gain, a time shift, a
+        cross-talk from a clock or mounting error; the record's systematic error, a bias of the
+        fit that changes from record to record, not noise independent of the input, which the
+        bound assumes) is regressed out of the errors before their spectra are taken; the bound
+        is then that of the noise alone, smaller, and still a floor. ``keep``: the errors whole.
 
     Returns
     -------
@@ -137,10 +146,25 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
     high = 0.4 * rate if high_hz is None else float(high_hz)
     M, K, R = (np.asarray(x, dtype=float) for x in (mass, stiffness, damping))
     b = np.asarray(seat_input, dtype=float)
-    from scipy.signal import csd
-
-    # error spectra (one-sided), interpolated on the record's DFT bins
     ec, eg = ec - ec.mean(), eg - eg.mean()
+    if systematic == "remove":
+        # the part of the errors that is a linear combination of the arm's own motion (its
+        # coordinates, rates and accelerations: a gain, a time shift, a cross-talk, the
+        # record's systematic error, which makes a bias, not scatter) regressed out
+        full = np.fft.rfftfreq(n, 1.0 / rate)[1:]
+        wf = 2.0 * np.pi * full
+        Zf = K[None] - wf[:, None, None] ** 2 * M[None] + 1j * wf[:, None, None] * R[None]
+        zf = np.linalg.solve(Zf, (np.fft.rfft(a - a.mean(axis=0), axis=0)[1:] @ b.T)[:, :, None])[:, :, 0]
+        X = np.column_stack([np.fft.irfft(np.r_[0.0, (1j * wf) ** d * zf[:, c]], n=n)
+                             for c in range(2) for d in range(3)])
+        X /= np.maximum(np.linalg.norm(X, axis=0), 1e-300)
+        beta = np.linalg.lstsq(X, np.column_stack([ec, eg]), rcond=None)[0]
+        # (a least-squares residual keeps (n - p)/n of the noise: undone)
+        r = (np.column_stack([ec, eg]) - X @ beta) * np.sqrt(n / (n - X.shape[1]))
+        ec, eg = r[:, 0], r[:, 1]
+    elif systematic != "keep":
+        raise PilotdynError(f"impedance bound: systematic must be 'remove' or 'keep', got {systematic!r}")
+    # error spectra (one-sided), interpolated on the record's DFT bins
     f_w, pcc = csd(ec, ec, fs=rate, nperseg=nperseg)
     _, pgg = csd(eg, eg, fs=rate, nperseg=nperseg)
     _, pcg = csd(ec, eg, fs=rate, nperseg=nperseg)
@@ -177,3 +201,52 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
     theta = np.array([K[0, 0], K[0, 1], K[1, 1], R[0, 0], R[0, 1], R[1, 1]])
     return ImpedanceBound(covariance=cov, stderr=se, percent=100.0 * se / np.abs(theta), n_samples=n,
                           frequencies=(float(freqs[k[0]]), float(freqs[k[-1]])))
+
+
+def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray, v_true: np.ndarray,
+                 edge: float = 1.0, low_hz: float = 0.3, nperseg: int = 256) -> ImpedanceBound:
+    """The information limit of a reconstructed motion on the impedance, at a known law.
+
+    The errors are the motion's collective coordinate and grip rate minus the true ones; the
+    model is the law's reduced impedance and the body model's reduced inertia and seat input
+    at ``q0`` (:func:`pilotdyn.estimation.impedance.impedance_of_law`,
+    :func:`pilotdyn.estimation.impedance.seat_input`), driven by the motion's seat acceleration.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+        The arm the motion was reconstructed on.
+    law : JointLaw
+        The law the record was simulated with.
+    gravity : ndarray of shape (3,)
+        m/s^2, world.
+    motion : Motion
+        ``q``, ``v`` (n, 8) rad, rad/s relative to the seat, ``seat_acceleration`` (n, 3) m/s^2
+        world, on ``time`` (n,) s.
+    q_true, v_true : ndarray of shape (n, 8)
+        rad, rad/s: the simulation's own on ``motion.time``
+        (:func:`pilotdyn.io.measured.exported_truth` for a measured set).
+    edge : float
+        s left out at either end (the smoother's and filters' end effects).
+    low_hz : float
+        Hz, the lowest frequency summed (the noise-weighted fit's).
+    nperseg : int
+        Samples per Welch segment.
+
+    Returns
+    -------
+    ImpedanceBound
+    """
+    from ..estimation.impedance import impedance_of_law, seat_input
+    from ..model.mechanism import COLLECTIVE, GRIP
+
+    K, R, M = impedance_of_law(mechanism, law, gravity)
+    t = np.asarray(motion.time, dtype=float)
+    keep = (t >= t[0] + edge) & (t <= t[-1] - edge)
+    q_true, v_true = np.asarray(q_true, dtype=float), np.asarray(v_true, dtype=float)
+    if q_true.shape != motion.q.shape or v_true.shape != motion.v.shape:
+        raise PilotdynError(f"impedance bound: the true motion {q_true.shape}, {v_true.shape} does not match "
+                            f"the record's {motion.q.shape}")
+    return impedance_bound(M, K, R, seat_input(mechanism), t[keep], np.asarray(motion.seat_acceleration)[keep],
+                           motion.q[keep, COLLECTIVE] - q_true[keep, COLLECTIVE],
+                           motion.v[keep, GRIP] - v_true[keep, GRIP], low_hz=low_hz, nperseg=nperseg)

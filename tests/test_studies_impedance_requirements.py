@@ -39,6 +39,23 @@ def test_the_collective_sensor_limits_the_off_diagonal(requirements):
     assert r.rms[0, 1, i["K[01]"]] < 5.0
 
 
+def test_the_information_limit_falls_with_the_collective_sensor_and_bounds_the_fit(requirements):
+    r = requirements
+    i = {e: j for j, e in enumerate(ENTRIES)}
+    assert r.bound.shape == r.errors.shape and np.all(np.isfinite(r.bound)) and np.all(r.bound > 0)
+    # the off-diagonal's limit is the 12-bit sensor's: several times the exact sensor's
+    for e in ("K[01]", "R[01]"):
+        assert r.bound_sd[0, 0, i[e]] > 3.0 * r.bound_sd[0, 1, i[e]], (e, r.bound_sd[0])
+    # and no fit beats it: the errors' RMS over the seeds is not far below it (2 seeds: RMS
+    # of two draws; a bound 3 times above what the fit does would be no bound)
+    assert np.all(r.rms[0, 0, [i["K[01]"], i["R[01]"]]] > r.bound_sd[0, 0, [i["K[01]"], i["R[01]"]]] / 3.0)
+    assert np.array_equal(r.records_at_bound, np.maximum(1, np.ceil((r.bound_sd / 5.0) ** 2)).astype(int))
+    doc = json.loads(json.dumps(r.to_dict()))
+    assert doc["table"][0]["bound_sd_percent"]["R[01]"] == pytest.approx(r.bound_sd[0, 0, i["R[01]"]])
+    line = next(line for line in r.lines() if "information limit of one record" in line)
+    assert f"R[01] {r.records_at_bound[0, 0, i['R[01]']]} records" in line
+
+
 def test_the_tables_follow_from_the_errors(requirements):
     r = requirements
     rms = np.sqrt(np.mean(r.errors**2, axis=2))

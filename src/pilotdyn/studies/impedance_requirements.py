@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["COLLECTIVE_SENSORS", "AMPLITUDES", "ENTRIES", "TARGET_PERCENT", "ImpedanceRequirements",
-           "impedance_errors", "impedance_requirements", "sensor_label"]
+           "ImpedanceRecord", "impedance_errors", "impedance_requirements", "sensor_label"]
 
 #: (bits over the sensor's range, white noise in degrees RMS per sample), coarse to fine;
 #: ``(0, 0.0)``: neither quantised nor noisy. The first is the MTx rig's of REALISTIC
@@ -68,8 +68,28 @@ def _entries(K: np.ndarray, R: np.ndarray) -> np.ndarray:
     return np.array([K[0, 0], K[0, 1], K[1, 1], R[0, 0], R[0, 1], R[1, 1]])
 
 
-def impedance_errors(experiment, imperfections, seed: int, law: str, folder) -> np.ndarray:
-    """% errors of the impedance identified on one virtual measured record.
+@dataclass(frozen=True)
+class ImpedanceRecord:
+    """One virtual measured record's impedance, scored.
+
+    Attributes
+    ----------
+    errors : ndarray of shape (6,)
+        % of each entry of :data:`ENTRIES` (estimate minus the imposed law's, over its magnitude).
+    bound : ndarray of shape (6,)
+        % of each entry's magnitude: the record's information limit, the smallest standard
+        deviation any unbiased estimator from its collective angle and grip rate can have
+        (:func:`pilotdyn.validation.information.motion_bound`, the errors' spectra measured
+        against the simulation).
+    """
+
+    errors: np.ndarray
+    bound: np.ndarray
+
+
+def impedance_errors(experiment, imperfections, seed: int, law: str, folder) -> ImpedanceRecord:
+    """The impedance identified on one virtual measured record, and the record's information
+    limit on it.
 
     Parameters
     ----------
@@ -87,14 +107,14 @@ def impedance_errors(experiment, imperfections, seed: int, law: str, folder) -> 
 
     Returns
     -------
-    ndarray of shape (6,)
-        % of each entry of :data:`ENTRIES` (estimate minus the imposed law's, over its magnitude).
+    ImpedanceRecord
     """
     from ..estimation.impedance import identify_impedance, impedance_of_law
     from ..estimation.route import choose_route, route_motion
     from ..io.importer import import_with_report
-    from ..io.measured import export_measured
+    from ..io.measured import export_measured, exported_truth
     from ..io.scenario import parse_body_model
+    from ..validation.information import motion_bound
 
     g = np.asarray(experiment.truth.gravity, dtype=float)
     export_measured(experiment, folder, imperfections, seed=seed)
@@ -105,7 +125,9 @@ def impedance_errors(experiment, imperfections, seed: int, law: str, folder) -> 
     K, R, _ = impedance_of_law(mech, experiment.truth.law, g)
     truth = _entries(np.asarray(K), np.asarray(R))
     est = _entries(np.asarray(imp.stiffness), np.asarray(imp.damping))
-    return 100.0 * (est - truth) / np.abs(truth)
+    q, v = exported_truth(experiment, imperfections, motion.time)
+    bound = motion_bound(mech, experiment.truth.law, g, motion, q, v)
+    return ImpedanceRecord(errors=100.0 * (est - truth) / np.abs(truth), bound=np.asarray(bound.percent))
 
 
 @dataclass(frozen=True)
@@ -122,6 +144,8 @@ class ImpedanceRequirements:
         m/s^2, the scenario's seat RMS acceleration (factor 1).
     errors : ndarray of shape (n_amplitudes, n_sensors, seeds, 6)
         % error of each entry of :data:`ENTRIES` per record.
+    bound : ndarray of shape (n_amplitudes, n_sensors, seeds, 6)
+        % of each entry: each record's information limit (:class:`ImpedanceRecord`).
     duration : float
         s, the record's length (the excitation; the export puts a static interval first).
     imperfections : dict
@@ -134,6 +158,7 @@ class ImpedanceRequirements:
     amplitudes: tuple
     rms_acceleration: float
     errors: np.ndarray
+    bound: np.ndarray
     duration: float
     imperfections: dict
     target: float = TARGET_PERCENT
@@ -174,6 +199,19 @@ class ImpedanceRequirements:
         return out
 
     @property
+    def bound_sd(self) -> np.ndarray:
+        """% the information limit of one record, mean over seeds, shape (n_amplitudes,
+        n_sensors, 6): no unbiased estimator from the record's collective angle and grip rate
+        scatters less (:func:`pilotdyn.validation.information.motion_bound`)."""
+        return self.bound.mean(axis=2)
+
+    @property
+    def records_at_bound(self) -> np.ndarray:
+        """Records whose average could reach a standard error of the target at best,
+        ``ceil((bound_sd/target)²)`` (at least 1), shape (n_amplitudes, n_sensors, 6)."""
+        return np.maximum(1, np.ceil((self.bound_sd / self.target) ** 2)).astype(int)
+
+    @property
     def records(self) -> np.ndarray:
         """Records whose average has a standard error of the target, ``ceil((SD/target)²)`` (at
         least 1), shape (n_amplitudes, n_sensors, 6); it cannot remove the mean error."""
@@ -191,15 +229,19 @@ class ImpedanceRequirements:
                               "mean_percent": dict(zip(ENTRIES, self.mean[a, s].tolist())),
                               "sd_percent": dict(zip(ENTRIES, self.sd[a, s].tolist())),
                               "rms_percent": dict(zip(ENTRIES, self.rms[a, s].tolist())),
-                              "records_for_target": dict(zip(ENTRIES, self.records[a, s].tolist()))})
+                              "records_for_target": dict(zip(ENTRIES, self.records[a, s].tolist())),
+                              "bound_sd_percent": dict(zip(ENTRIES, self.bound_sd[a, s].tolist())),
+                              "records_at_bound": dict(zip(ENTRIES, self.records_at_bound[a, s].tolist()))})
         return {"method": "the scenario's test (gravity on) exported as a measured set with the rig's "
                           "imperfections and each collective sensor, imported with pilotdyn import's defaults, "
                           "plain route, identify_impedance; errors against the imposed law's impedance over "
-                          "the seeds (docs/measured.md)",
+                          "the seeds (docs/measured.md); bound_sd_percent: each record's information limit, "
+                          "the Cramér-Rao bound of its collective angle and grip rate with their error spectra "
+                          "measured against the simulation (validation.information.motion_bound)",
                 "target_percent": self.target, "duration_s": self.duration, "seeds": int(self.errors.shape[2]),
                 "entries": list(ENTRIES), "imperfections": dict(self.imperfections), "table": table,
                 "needed": {str(a): v for a, v in self.needed.items()},
-                "errors_percent": self.errors.tolist()}
+                "errors_percent": self.errors.tolist(), "bound_percent": self.bound.tolist()}
 
     def lines(self) -> list:
         """The table for the screen: mean ± SD of each entry per amplitude and sensor."""
@@ -226,6 +268,13 @@ class ImpedanceRequirements:
                            + " (averaging does not remove a bias; the seeds' mean error ± its standard error: "
                            + ", ".join(f"{ENTRIES[j]} {self.mean[a, 0, j]:+.1f} ± {self.sd[a, 0, j] / np.sqrt(n):.1f} %"
                                        for j in off) + ")")
+            off = [ENTRIES.index("K[01]"), ENTRIES.index("R[01]")]
+            out.append(f"    information limit of one record (no unbiased estimator scatters less), with the "
+                       f"{sensor_label(*self.sensors[0])} sensor: "
+                       + ", ".join(f"{ENTRIES[j]} {self.bound_sd[a, 0, j]:.1f} %" for j in off)
+                       + (", the fit's SD " + ", ".join(f"{self.sd[a, 0, j]:.1f} %" for j in off) if n > 1 else "")
+                       + f"; a mean's {self.target:g} % standard error needs at least "
+                       + ", ".join(f"{ENTRIES[j]} {self.records_at_bound[a, 0, j]}" for j in off) + " records")
         return out
 
 
@@ -275,6 +324,7 @@ def impedance_requirements(scenario, law: str, imperfections=None, seeds: int = 
     base = scenario.with_test(gravity=gravity_vector(True),
                               **({} if duration is None else {"duration": float(duration)}))
     errors = np.empty((len(amplitudes), len(sensors), seeds, len(ENTRIES)))
+    bound = np.empty_like(errors)
     with progress_bar(float(len(amplitudes) * len(sensors) * seeds), progress, desc="impedance requirements",
                       unit="records") as bar:
         for a, amp in enumerate(amplitudes):
@@ -284,8 +334,9 @@ def impedance_requirements(scenario, law: str, imperfections=None, seeds: int = 
                 rig = replace(imp, collective_bits=bits, collective_noise_deg=noise)
                 for k in range(seeds):
                     with tempfile.TemporaryDirectory(prefix="pilotdyn-impedance-") as d:
-                        errors[a, s, k] = impedance_errors(exp, rig, k, law, d)
+                        rec = impedance_errors(exp, rig, k, law, d)
+                    errors[a, s, k], bound[a, s, k] = rec.errors, rec.bound
                     bar.update(1)
     return ImpedanceRequirements(sensors=sensors, amplitudes=amplitudes,
-                                 rms_acceleration=float(test.excitation.rms_acceleration), errors=errors,
+                                 rms_acceleration=float(test.excitation.rms_acceleration), errors=errors, bound=bound,
                                  duration=float(base.test.duration), imperfections=imp.as_dict())

@@ -84,7 +84,7 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
                     time: np.ndarray, seat_acceleration: np.ndarray, collective_error: np.ndarray,
                     grip_rate_error: np.ndarray, low_hz: float = 0.3, high_hz: float | None = None,
                     nperseg: int = 256, cross: bool = True,
-                    systematic: str = "remove") -> ImpedanceBound:
+                    systematic: str = "remove", motion: np.ndarray | None = None) -> ImpedanceBound:
     """The Cramér-Rao (Gauss-Markov) bound of one record on the impedance (module docstring).
 
     Parameters
@@ -120,6 +120,12 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         fit that changes from record to record, not noise independent of the input, which the
         bound assumes) is regressed out of the errors before their spectra are taken; the bound
         is then that of the noise alone, smaller, and still a floor. ``keep``: the errors whole.
+    motion : ndarray of shape (n, p), optional
+        The true motion's signals the systematic error is a combination of (e.g. ``z``, ``ż``,
+        ``z̈`` of both coordinates, :func:`motion_bound`'s). Default: the linear model's response
+        to the seat, computed periodic (its start-up transient is then not in it: on a 12 s
+        record that left a clock error's 1.7 ms shift in the errors and the bound 20 times
+        too large).
 
     Returns
     -------
@@ -151,12 +157,18 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         # the part of the errors that is a linear combination of the arm's own motion (its
         # coordinates, rates and accelerations: a gain, a time shift, a cross-talk, the
         # record's systematic error, which makes a bias, not scatter) regressed out
-        full = np.fft.rfftfreq(n, 1.0 / rate)[1:]
-        wf = 2.0 * np.pi * full
-        Zf = K[None] - wf[:, None, None] ** 2 * M[None] + 1j * wf[:, None, None] * R[None]
-        zf = np.linalg.solve(Zf, (np.fft.rfft(a - a.mean(axis=0), axis=0)[1:] @ b.T)[:, :, None])[:, :, 0]
-        X = np.column_stack([np.fft.irfft(np.r_[0.0, (1j * wf) ** d * zf[:, c]], n=n)
-                             for c in range(2) for d in range(3)])
+        if motion is None:                                           # the model's, periodic
+            full = np.fft.rfftfreq(n, 1.0 / rate)[1:]
+            wf = 2.0 * np.pi * full
+            Zf = K[None] - wf[:, None, None] ** 2 * M[None] + 1j * wf[:, None, None] * R[None]
+            zf = np.linalg.solve(Zf, (np.fft.rfft(a - a.mean(axis=0), axis=0)[1:] @ b.T)[:, :, None])[:, :, 0]
+            X = np.column_stack([np.fft.irfft(np.r_[0.0, (1j * wf) ** d * zf[:, c]], n=n)
+                                 for c in range(2) for d in range(3)])
+        else:
+            X = np.asarray(motion, dtype=float)
+            if X.ndim != 2 or X.shape[0] != n:
+                raise PilotdynError(f"impedance bound: the motion regressors {X.shape} do not match ({n}, p)")
+        X = X - X.mean(axis=0)
         X /= np.maximum(np.linalg.norm(X, axis=0), 1e-300)
         beta = np.linalg.lstsq(X, np.column_stack([ec, eg]), rcond=None)[0]
         # (a least-squares residual keeps (n - p)/n of the noise: undone)
@@ -207,8 +219,8 @@ def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray
                  edge: float = 1.0, low_hz: float = 0.3, nperseg: int = 256) -> ImpedanceBound:
     """The information limit of a reconstructed motion on the impedance, at a known law.
 
-    The errors are the motion's collective coordinate and grip rate minus the true ones; the
-    model is the law's reduced impedance and the body model's reduced inertia and seat input
+    The errors are the motion's collective coordinate and grip rate minus the true ones, their
+    systematic part (a combination of the true ``z``, ``ż``, ``z̈``) regressed out; the model is the law's reduced impedance and the body model's reduced inertia and seat input
     at ``q0`` (:func:`pilotdyn.estimation.impedance.impedance_of_law`,
     :func:`pilotdyn.estimation.impedance.seat_input`), driven by the motion's seat acceleration.
 
@@ -247,6 +259,9 @@ def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray
     if q_true.shape != motion.q.shape or v_true.shape != motion.v.shape:
         raise PilotdynError(f"impedance bound: the true motion {q_true.shape}, {v_true.shape} does not match "
                             f"the record's {motion.q.shape}")
+    a_true = np.gradient(v_true, t, axis=0)
+    signals = np.column_stack([x[keep][:, j] for j in (COLLECTIVE, GRIP) for x in (q_true, v_true, a_true)])
     return impedance_bound(M, K, R, seat_input(mechanism), t[keep], np.asarray(motion.seat_acceleration)[keep],
                            motion.q[keep, COLLECTIVE] - q_true[keep, COLLECTIVE],
-                           motion.v[keep, GRIP] - v_true[keep, GRIP], low_hz=low_hz, nperseg=nperseg)
+                           motion.v[keep, GRIP] - v_true[keep, GRIP], low_hz=low_hz, nperseg=nperseg,
+                           motion=signals)

@@ -379,8 +379,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also measure, on SEEDS virtual measured records per collective sensor and excitation "
                         "amplitude (the scenario's test exported with --imperfections, imported, plain route), "
                         "the error of the arm's 2x2 impedance with collective sensors of 12, 14 and 16 bits and "
-                        "an exact one (design.json 'impedance_requirements' and the screen; default 4, about "
-                        "2 s of CPU per record of 30 s; 0: skip; docs/measured.md)")
+                        "an exact one, and each record's information limit (the Cramér-Rao bound of its "
+                        "collective angle and grip rate: no unbiased estimator scatters less) and the records "
+                        "a 5 %% standard error needs at best (design.json 'impedance_requirements' and the "
+                        "screen; default 4, about 2 s of CPU per record of 30 s; 0: skip; docs/measured.md)")
     p.add_argument("--impedance-amplitudes", type=_positive_factors, default=(1.0, 2.0), metavar="F1,F2,...",
                    help="factors of the scenario's seat RMS acceleration tried by --impedance-requirements "
                         "(default 1,2)")

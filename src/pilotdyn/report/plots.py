@@ -298,8 +298,9 @@ def plot_impedance_requirements(requirements, path) -> None:
         :func:`pilotdyn.studies.impedance_requirements.impedance_requirements`'s result.
     path : str or Path
         PNG file: one panel per entry of ``ENTRIES``, the mean error over seeds (%) with its
-        SD (one record's scatter) as the bar, per sensor (coarse to fine) and amplitude; the
-        target band shaded.
+        SD (one record's scatter) as the bar, per sensor (coarse to fine) and amplitude, the
+        record's information limit (``bound_sd``, no unbiased estimator scatters less) as
+        dashes at ± it; the target band shaded.
     """
     import numpy as np
 
@@ -315,8 +316,12 @@ def plot_impedance_requirements(requirements, path) -> None:
         ax.axhline(0.0, color="k", lw=0.6)
         for a, amp in enumerate(r.amplitudes):
             off = (a - (len(r.amplitudes) - 1) / 2) * width
-            ax.errorbar(x + off, r.mean[a, :, j], yerr=r.sd[a, :, j], fmt="o", capsize=3,
-                        label=f"seat {amp * r.rms_acceleration:g} m/s² RMS")
+            line = ax.errorbar(x + off, r.mean[a, :, j], yerr=r.sd[a, :, j], fmt="o", capsize=3,
+                               label=f"seat {amp * r.rms_acceleration:g} m/s² RMS")
+            for sign in (1.0, -1.0):                                 # the record's information limit
+                ax.plot(x + off, sign * r.bound_sd[a, :, j], ls="none", marker="_", ms=14, mew=2,
+                        color=line[0].get_color(), alpha=0.6,
+                        label="± information limit (1 SD)" if (sign > 0 and a == 0) else None)
         ax.set_title(entry)
         ax.set_xticks(x, labels, fontsize=8)
         ax.grid(alpha=0.3)

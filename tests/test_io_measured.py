@@ -84,6 +84,18 @@ def test_import_estimates_the_clock_offset_and_the_mounting(short_set):
         assert np.all(np.linalg.eigvalsh(C - Cg) > -1e-12)
     assert report.heading_deg == pytest.approx(truth["heading_deg"], abs=1.5)
     assert report.gyro_bias and exp.source == "xsens"
+    # the gyroscope bias's standard error is of the bias over the excitation: the rest mean's
+    # white-noise error and the declared instability's drift (MTx: 0.02 deg/s, 60 s) in quadrature
+    from pilotdyn.simulation.sensor_errors import DEG, bias_drift_sd
+
+    assert report.gyro_bias_drift_sd > 0
+    t0, t1 = report.static_interval
+    n = report.n_samples
+    want = bias_drift_sd(0.02 * DEG, 60.0, (t0, t1), (t1, n / report.sample_rate))
+    assert report.gyro_bias_drift_sd == pytest.approx(want, rel=0.05)
+    for name, se in report.gyro_bias_stderr.items():
+        white = np.asarray(report.gyro_noise[name]) / np.sqrt(round((t1 - t0) * report.sample_rate))
+        assert np.allclose(se, np.hypot(white, report.gyro_bias_drift_sd), rtol=0.05)
 
 
 def test_cli_export_measured_refuses_to_overwrite(short_set, tmp_path, capsys):

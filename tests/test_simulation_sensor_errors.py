@@ -13,6 +13,7 @@ from pilotdyn.simulation.sensor_errors import (
     DEG,
     PERFECT,
     REALISTIC,
+    bias_drift_sd,
     dropped_packets,
     fusion_orientation,
     imperfections_from_mapping,
@@ -50,6 +51,25 @@ def test_bias_instability_is_a_gauss_markov_process():
     lag = int(tau * rate)
     rho = np.corrcoef(x[:-lag], x[lag:])[0, 1]
     assert rho == pytest.approx(math.exp(-1.0), abs=0.07)   # correlation e^-1 at one time constant
+
+
+def test_bias_drift_between_rest_and_excitation_is_what_bias_drift_sd_says():
+    """The mean of the simulated drift over 3-5 s minus its mean over 5-35 s, over 600 draws of
+    3 axes: its SD is the closed form's within 6 % (the SD of 1800 draws is itself within 3.3 %
+    at 2 sigma)."""
+    rng = np.random.default_rng(4)
+    d = []
+    for _ in range(600):
+        _, b = inertial_errors(3500, 100.0, 0.0, 0.0, 1.0, 60.0, rng)
+        d.append(b[300:500].mean(axis=0) - b[500:].mean(axis=0))
+    assert np.std(d) == pytest.approx(bias_drift_sd(1.0, 60.0, (3.0, 5.0), (5.0, 35.0)), rel=0.06)
+    # limits: a drift much slower than the record does not move; a fast one averages out as 1/sqrt(T)
+    assert bias_drift_sd(1.0, 1e6, (0.0, 2.0), (2.0, 32.0)) < 0.01
+    assert bias_drift_sd(1.0, 0.01, (0.0, 2.0), (2.0, 32.0)) == pytest.approx(
+        math.sqrt(2 * 0.01 / 2.0 + 2 * 0.01 / 30.0), rel=0.02)
+    assert bias_drift_sd(0.0, 60.0, (0.0, 2.0), (2.0, 32.0)) == 0.0
+    with pytest.raises(ValueError, match="not disjoint"):
+        bias_drift_sd(1.0, 60.0, (0.0, 3.0), (2.0, 32.0))
 
 
 def _tilted(angle_deg):

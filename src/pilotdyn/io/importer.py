@@ -533,7 +533,11 @@ class ImportReport:
     gyro_bias : dict
         Per sensor, the gyroscope bias removed (rad/s, sensor axes; the mean at rest).
     gyro_bias_stderr : dict
-        Per sensor, its standard error (rad/s per axis: the spread at rest over sqrt(n)).
+        Per sensor, its standard error as the bias over the excitation (rad/s per axis: the
+        spread at rest over sqrt(n) and ``gyro_bias_drift_sd`` in quadrature).
+    gyro_bias_drift_sd : float
+        rad/s, how far the declared bias instability moves the bias from its mean at rest to
+        its mean over the rest of the record (one SD).
     gyro_noise : dict
         Per sensor, the gyroscope's standard deviation at rest (rad/s per axis).
     collective_noise : float or None
@@ -558,6 +562,7 @@ class ImportReport:
     clock: dict = field(default_factory=dict)
     gyro_bias: dict = field(default_factory=dict)
     gyro_bias_stderr: dict = field(default_factory=dict)
+    gyro_bias_drift_sd: float = 0.0
     gyro_noise: dict = field(default_factory=dict)
     collective_noise: float | None = None
     global_frame: str = ""
@@ -578,7 +583,8 @@ class ImportReport:
                 "heading_estimated": self.heading_estimated,
                 "static_interval": list(self.static_interval) if self.static_interval else None,
                 "alignment": self.alignment, "clock": self.clock, "gyro_bias": self.gyro_bias,
-                "gyro_bias_stderr": self.gyro_bias_stderr, "gyro_noise": self.gyro_noise,
+                "gyro_bias_stderr": self.gyro_bias_stderr, "gyro_bias_drift_sd": self.gyro_bias_drift_sd,
+                "gyro_noise": self.gyro_noise,
                 "collective_noise": self.collective_noise,
                 "notes": list(self.notes)}
 
@@ -858,7 +864,7 @@ def _import_pass(meta, clock_shift: float, estimate_clock: bool):
     static = _static_interval(meta, base, ch, report)
     heading = _heading(meta, gframe, static, ch, meta_mounts, W_R_seg, report)
     R_WS = _world_orientations(gframe, heading, ch.R_GS)
-    _remove_gyro_bias(meta, static, ch, report)
+    _remove_gyro_bias(meta, static, ch, report, base.rate)
     if estimate_clock:
         report.clock = _estimate_clock(ch.gyro, ch.collective_raw, base.time, base.rate, static, meta)
         return None, report
@@ -1079,19 +1085,35 @@ def _world_orientations(gframe: str, heading: float, R_GS: dict) -> dict:
     return {name: np.einsum("ij,njk->nik", R_WG, R_GS[name]) for name in IMUS}
 
 
-def _remove_gyro_bias(meta: _Metadata, static, ch: _Channels, report: ImportReport) -> None:
+def _remove_gyro_bias(meta: _Metadata, static, ch: _Channels, report: ImportReport, rate: float) -> None:
     """Step 5c: the gyroscopes' mean at rest removed (``alignment.gyro_bias = "static"``), with
-    its standard error and the noise at rest in the report."""
+    its standard error and the noise at rest in the report.
+
+    The standard error is of the bias the record needs, the one over the excitation: the
+    mean at rest's white-noise error (the spread at rest over the samples' count) and, in
+    quadrature, how far the bias instability moves it from the rest to the rest of the record
+    (:func:`pilotdyn.simulation.sensor_errors.bias_drift_sd` with the metadata's
+    ``[sensor_model]`` ``gyro_bias_instability_dps`` and ``bias_time_constant``, or the MTx's;
+    ``gyro_bias_drift_sd`` in the report). Without the drift the bias over the excitation was
+    covered 48 % of the time with gyroscopes of 0.01 deg/s/sqrt(Hz) (docs/measured.md)."""
     if static is None or meta.alignment["gyro_bias"] != "static":
         return
+    from ..simulation.sensor_errors import DEG, bias_drift_sd, declared_sensor_model
+
+    model, _ = declared_sensor_model(meta.sensor_model)
     gyro = ch.gyro
+    n = next(iter(gyro.values())).shape[0]
+    drift = 0.0
+    if static[1] < n:
+        drift = bias_drift_sd(model.gyro_bias_instability_dps * DEG, model.bias_time_constant,
+                              (static[0] / rate, static[1] / rate), (static[1] / rate, n / rate))
+    report.gyro_bias_drift_sd = drift
     # the gyroscopes' bias is their mean at rest (what a fusion filter does when still)
     for name in IMUS:
         bias = gyro[name][static[0]:static[1]].mean(axis=0)
-        # its standard error: the spread at rest over the samples' count
         report.gyro_noise[name] = gyro[name][static[0]:static[1]].std(axis=0).tolist()
-        report.gyro_bias_stderr[name] = (np.asarray(report.gyro_noise[name])
-                                         / math.sqrt(static[1] - static[0])).tolist()
+        white = np.asarray(report.gyro_noise[name]) / math.sqrt(static[1] - static[0])
+        report.gyro_bias_stderr[name] = np.hypot(white, drift).tolist()
         gyro[name] = gyro[name] - bias
         report.gyro_bias[name] = bias.tolist()
 

@@ -34,7 +34,7 @@ from ..schema import BOOLEAN, INTEGER, NUMBER, Field, read_table
 __all__ = ["Imperfections", "REALISTIC", "PERFECT", "CALIBRATED_MOUNTING", "imperfections_from_mapping",
            "declared_sensor_model",
            "inertial_errors", "fusion_orientation", "perturbed_mount", "dropped_packets",
-           "quantise", "white_sigma"]
+           "quantise", "white_sigma", "bias_drift_sd"]
 
 DEG = math.pi / 180.0
 
@@ -252,6 +252,44 @@ def white_sigma(density: float, rate_hz: float) -> float:
         unit.
     """
     return float(density) * math.sqrt(rate_hz / 2.0)
+
+
+def bias_drift_sd(instability_sigma: float, time_constant: float, rest: tuple, excitation: tuple) -> float:
+    """How far a first-order Gauss-Markov bias moves between its mean at rest and its mean over
+    the excitation: the standard deviation of the difference of the two windows' means.
+
+    For a stationary process of variance ``σ²`` and correlation time ``τ`` the mean over a
+    window of length ``T`` has variance ``2σ²τ²/T² (T/τ - 1 + e^(-T/τ))``, and the means of two
+    disjoint windows ``A`` before ``B``, a gap ``g`` apart, the covariance
+    ``σ²τ²/(T_A T_B) (1 - e^(-T_A/τ)) (1 - e^(-T_B/τ)) e^(-g/τ)``.
+
+    Parameters
+    ----------
+    instability_sigma : float
+        unit, the drift's stationary standard deviation (``gyro_bias_instability_dps``...).
+    time_constant : float
+        s, ``τ`` (``bias_time_constant``).
+    rest, excitation : tuple of float
+        s, ``(start, end)`` of each window, the rest first (``rest[1] <= excitation[0]``).
+
+    Returns
+    -------
+    float
+        unit.
+    """
+    s2, tau = float(instability_sigma) ** 2, float(time_constant)
+    (a0, a1), (b0, b1) = (float(x) for x in rest), (float(x) for x in excitation)
+    if s2 == 0.0:
+        return 0.0
+    if not (a0 < a1 <= b0 < b1) or tau <= 0:
+        raise ValueError(f"bias_drift_sd: windows {rest}, {excitation} not disjoint and in order, or tau {tau} <= 0")
+
+    def window(T):
+        x = T / tau
+        return 2.0 * s2 * (x - 1.0 + math.exp(-x)) / (x * x)
+    ta, tb = a1 - a0, b1 - b0
+    cov = s2 * tau * tau / (ta * tb) * (1.0 - math.exp(-ta / tau)) * (1.0 - math.exp(-tb / tau)) * math.exp(-(b0 - a1) / tau)
+    return math.sqrt(max(window(ta) + window(tb) - 2.0 * cov, 0.0))
 
 
 def inertial_errors(n: int, rate_hz: float, noise_density: float, bias_sigma: float,

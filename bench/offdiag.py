@@ -43,7 +43,9 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   (``validation.information.motion_bound``: the Cramér-Rao bound of its collective angle and
   grip rate, with their error spectra measured against the simulation) beside the plain
   route's scatter over the seeds, the standard error a 10 records' mean could reach at best,
-  and the records a 5 % standard error needs at best (``--families``, default ``realistic``);
+  and the records a 5 % standard error needs at best, and the bound of an estimator that does
+  not use the coupling's symmetry (``coupling="free"``, as the noise-weighted fit reads it from
+  the collective equation) (``--families``, default ``realistic``);
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
   errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
@@ -448,20 +450,27 @@ def bound(b: Bench, names, seeds):
     from pilotdyn.io.measured import exported_truth
     from pilotdyn.validation.information import motion_bound
 
+    from pilotdyn.validation.information import FREE_ENTRIES
+
     print("| family | entry | plain route, mean ± SD % | bound, SD % (mean over seeds) | fit SD / bound | "
-          "10 records' mean at the bound: SE % | records for a 5 % SE at the bound |\n|---|---|---|---|---|---|---|")
+          "10 records' mean at the bound: SE % | records for a 5 % SE at the bound | bound with a free coupling, "
+          "SD % | fit SD / it |\n|---|---|---|---|---|---|---|---|---|")
+    free_index = [FREE_ENTRIES.index(e) for e in ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]")]
     for fam in names:
-        errs, bounds = [], []
+        errs, bounds, free = [], [], []
         for s in seeds:
             mech, exp, motion, _ = b.motion(b.exported(fam, s))
             errs.append(b.error(mech, motion))
             q, v = exported_truth(b.sim, imperfections(fam), motion.time)
             bounds.append(motion_bound(mech, b.sim.truth.law, b.gravity, motion, q, v).percent)
-        errs, bd = np.array(errs), np.mean(bounds, axis=0)
+            free.append(motion_bound(mech, b.sim.truth.law, b.gravity, motion, q, v,
+                                     coupling="free").percent[free_index])
+        errs, bd, fr = np.array(errs), np.mean(bounds, axis=0), np.mean(free, axis=0)
         sd = errs.std(axis=0, ddof=1) if len(errs) > 1 else np.full(6, np.nan)
         for j, lab in enumerate(LABELS):
             print(f"| {fam} | {lab} | {errs[:, j].mean():+.1f} ± {sd[j]:.1f} | {bd[j]:.2f} | {sd[j] / bd[j]:.2f} | "
-                  f"{bd[j] / np.sqrt(10):.2f} | {int(max(1, np.ceil((bd[j] / 5.0) ** 2)))} |", flush=True)
+                  f"{bd[j] / np.sqrt(10):.2f} | {int(max(1, np.ceil((bd[j] / 5.0) ** 2)))} | {fr[j]:.2f} | "
+                  f"{sd[j] / fr[j]:.2f} |", flush=True)
 
 
 def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes=6, trim=1.0,

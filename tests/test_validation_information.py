@@ -121,3 +121,22 @@ def test_a_clock_error_is_systematic_not_noise():
     assert np.all(kept.stderr[[0, 1, 3, 4]] > 1.5 * noise.stderr[[0, 1, 3, 4]])
     with pytest.raises(PilotdynError, match="systematic"):
         impedance_bound(M, K, R, B, t, a, ec, eg, systematic="drop")
+
+
+def test_a_free_coupling_knows_less_than_a_symmetric_one():
+    """Without the symmetry (each equation its own coupling) the off-diagonal is less
+    determined; the diagonal about as well; 8 named entries."""
+    rng = np.random.default_rng(6)
+    a = _seat(rng)
+    t = np.arange(N) / RATE
+    ec, eg = SIG_C * rng.standard_normal(N), SIG_G * rng.standard_normal(N)
+    sym = impedance_bound(M, K, R, B, t, a, ec, eg)
+    free = impedance_bound(M, K, R, B, t, a, ec, eg, coupling="free")
+    assert free.entries == ("K[00]", "K[01]", "K[10]", "K[11]", "R[00]", "R[01]", "R[10]", "R[11]")
+    assert free.covariance.shape == (8, 8)
+    for name in ("K[01]", "R[01]"):
+        assert free.stderr[free.entries.index(name)] > 1.05 * sym.stderr[sym.entries.index(name)]
+    for name in ("K[00]", "K[11]", "R[00]", "R[11]"):
+        assert free.stderr[free.entries.index(name)] >= 0.999 * sym.stderr[sym.entries.index(name)]
+    with pytest.raises(PilotdynError, match="coupling"):
+        impedance_bound(M, K, R, B, t, a, ec, eg, coupling="both")

@@ -42,11 +42,15 @@ from scipy.signal import csd
 
 from ..errors import PilotdynError
 
-__all__ = ["ImpedanceBound", "impedance_bound", "motion_bound", "ENTRIES"]
+__all__ = ["ImpedanceBound", "impedance_bound", "motion_bound", "ENTRIES", "FREE_ENTRIES"]
 
-#: the impedance's independent entries, the order of :attr:`ImpedanceBound.stderr`
+#: the impedance's independent entries (``coupling="symmetric"``), the order of :attr:`ImpedanceBound.stderr`
 ENTRIES = ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]")
+#: the entries of ``coupling="free"``: each equation its own coupling, as the noise-weighted fit
+#: reads it from the collective equation (``K[01]``, ``R[01]``)
+FREE_ENTRIES = ("K[00]", "K[01]", "K[10]", "K[11]", "R[00]", "R[01]", "R[10]", "R[11]")
 _SYM = ((0, 0), (0, 1), (1, 1))
+_FREE = ((0, 0), (0, 1), (1, 0), (1, 1))
 
 
 @dataclass(frozen=True)
@@ -55,17 +59,20 @@ class ImpedanceBound:
 
     Attributes
     ----------
-    covariance : ndarray of shape (6, 6)
-        ``F⁻¹`` of the entries :data:`ENTRIES` (N m/rad for ``K``, N m s/rad for ``R``).
-    stderr : ndarray of shape (6,)
+    covariance : ndarray of shape (p, p)
+        ``F⁻¹`` of the entries ``entries`` (N m/rad for ``K``, N m s/rad for ``R``); p = 6
+        (symmetric coupling, :data:`ENTRIES`) or 8 (free, :data:`FREE_ENTRIES`).
+    stderr : ndarray of shape (p,)
         Its square-rooted diagonal: the smallest standard deviation of an unbiased estimate of
         each entry from this record.
-    percent : ndarray of shape (6,)
+    percent : ndarray of shape (p,)
         ``stderr`` in % of each entry's magnitude (of the model the bound was evaluated at).
     n_samples : int
         Samples of the record used.
     frequencies : tuple of float
         Hz, the lowest and highest frequency summed.
+    entries : tuple of str
+        Names of the entries, in order.
     """
 
     covariance: np.ndarray
@@ -73,10 +80,11 @@ class ImpedanceBound:
     percent: np.ndarray
     n_samples: int
     frequencies: tuple
+    entries: tuple = ENTRIES
 
     def records_for(self, target_percent: float) -> np.ndarray:
         """Records whose mean can reach a standard error of ``target_percent`` at best,
-        ``ceil((percent / target)²)`` (at least 1), shape (6,)."""
+        ``ceil((percent / target)²)`` (at least 1), shape (p,)."""
         return np.maximum(1, np.ceil((self.percent / float(target_percent)) ** 2)).astype(int)
 
 
@@ -84,7 +92,8 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
                     time: np.ndarray, seat_acceleration: np.ndarray, collective_error: np.ndarray,
                     grip_rate_error: np.ndarray, low_hz: float = 0.3, high_hz: float | None = None,
                     nperseg: int = 256, cross: bool = True,
-                    systematic: str = "remove", motion: np.ndarray | None = None) -> ImpedanceBound:
+                    systematic: str = "remove", motion: np.ndarray | None = None,
+                    coupling: str = "symmetric") -> ImpedanceBound:
     """The Cramér-Rao (Gauss-Markov) bound of one record on the impedance (module docstring).
 
     Parameters
@@ -126,6 +135,11 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         to the seat, computed periodic (its start-up transient is then not in it: on a 12 s
         record that left a clock error's 1.7 ms shift in the errors and the bound 20 times
         too large).
+    coupling : {'symmetric', 'free'}
+        ``symmetric`` (default): ``K``, ``R`` symmetric, the entries :data:`ENTRIES`, the bound
+        of every estimator; ``free``: each equation's coupling its own unknown
+        (:data:`FREE_ENTRIES`), the bound of an estimator that does not use the symmetry, as the
+        noise-weighted fit reading the coupling from the collective equation.
 
     Returns
     -------
@@ -143,6 +157,8 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
     if a.shape != (n, 3) or ec.shape != (n,) or eg.shape != (n,):
         raise PilotdynError(f"impedance bound: time {t.shape}, seat acceleration {a.shape}, errors "
                             f"{ec.shape} and {eg.shape} do not match (n,), (n, 3), (n,), (n,)")
+    if coupling not in ("symmetric", "free"):
+        raise PilotdynError(f"impedance bound: coupling must be 'symmetric' or 'free', got {coupling!r}")
     if n < 2 * nperseg:
         raise PilotdynError(f"impedance bound: {n} samples, fewer than two Welch segments of {nperseg}")
     dt = np.diff(t)
@@ -195,12 +211,16 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
     A = np.fft.rfft(a - a.mean(axis=0), axis=0)[k]                   # (m, 3)
     Z = K[None] - w[:, None, None] ** 2 * M[None] + 1j * w[:, None, None] * R[None]   # (m, 2, 2)
     z = np.linalg.solve(Z, (A @ b.T)[:, :, None])                    # (m, 2, 1), Z z = b a
-    D = np.empty((k.size, 2, 6), complex)
-    for p in range(6):
+    pairs = _SYM if coupling == "symmetric" else _FREE
+    m = len(pairs)
+    D = np.empty((k.size, 2, 2 * m), complex)
+    for p in range(2 * m):
         E = np.zeros((2, 2))
-        i, j = _SYM[p % 3]
-        E[i, j] = E[j, i] = 1.0
-        dZ = E[None] * (1.0 if p < 3 else 1j * w[:, None, None])
+        i, j = pairs[p % m]
+        E[i, j] = 1.0
+        if coupling == "symmetric":
+            E[j, i] = 1.0
+        dZ = E[None] * (1.0 if p < m else 1j * w[:, None, None])
         dz = -np.linalg.solve(Z, dZ @ z)[:, :, 0]                    # ∂z/∂θ_p = -Z⁻¹ ∂Z z
         D[:, 0, p], D[:, 1, p] = dz[:, 0], 1j * w * dz[:, 1]         # (z_c, ż_g)
     F = 2.0 * np.real(np.einsum("kip,kiq->pq", D.conj(), np.linalg.solve(Sig, D)))
@@ -210,13 +230,15 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         raise PilotdynError(f"impedance bound: the record carries no information on the impedance between "
                             f"{freqs[k[0]]:g} and {freqs[k[-1]]:g} Hz (no seat input there?)") from None
     se = np.sqrt(np.diag(cov))
-    theta = np.array([K[0, 0], K[0, 1], K[1, 1], R[0, 0], R[0, 1], R[1, 1]])
+    theta = np.array([X[i, j] for X in (K, R) for i, j in pairs])
     return ImpedanceBound(covariance=cov, stderr=se, percent=100.0 * se / np.abs(theta), n_samples=n,
-                          frequencies=(float(freqs[k[0]]), float(freqs[k[-1]])))
+                          frequencies=(float(freqs[k[0]]), float(freqs[k[-1]])),
+                          entries=ENTRIES if coupling == "symmetric" else FREE_ENTRIES)
 
 
 def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray, v_true: np.ndarray,
-                 edge: float = 1.0, low_hz: float = 0.3, nperseg: int = 256) -> ImpedanceBound:
+                 edge: float = 1.0, low_hz: float = 0.3, nperseg: int = 256,
+                 coupling: str = "symmetric") -> ImpedanceBound:
     """The information limit of a reconstructed motion on the impedance, at a known law.
 
     The errors are the motion's collective coordinate and grip rate minus the true ones, their
@@ -244,6 +266,8 @@ def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray
         Hz, the lowest frequency summed (the noise-weighted fit's).
     nperseg : int
         Samples per Welch segment.
+    coupling : {'symmetric', 'free'}
+        As :func:`impedance_bound`'s.
 
     Returns
     -------
@@ -264,4 +288,4 @@ def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray
     return impedance_bound(M, K, R, seat_input(mechanism), t[keep], np.asarray(motion.seat_acceleration)[keep],
                            motion.q[keep, COLLECTIVE] - q_true[keep, COLLECTIVE],
                            motion.v[keep, GRIP] - v_true[keep, GRIP], low_hz=low_hz, nperseg=nperseg,
-                           motion=signals)
+                           motion=signals, coupling=coupling)

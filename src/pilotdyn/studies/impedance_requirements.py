@@ -255,21 +255,21 @@ class ImpedanceRequirements:
                 cells = [f"{m:+.1f} ± {d:.1f}" for m, d in zip(self.mean[a, s], self.sd[a, s])]
                 out.append(f"  {amp * self.rms_acceleration:<11.3g}{sensor_label(*sen):<22}"
                            + "".join(f"{c:>14}" for c in cells))
+        off = [ENTRIES.index("K[01]"), ENTRIES.index("R[01]")]
         for a, (amp, by) in enumerate(self.needed.items()):
             worst = [e for e in ENTRIES if by[e] is None]
             out.append(f"  at {amp * self.rms_acceleration:g} m/s^2 one record meets {self.target:g} % RMS with: "
                        + ", ".join(f"{e} {by[e]}" for e in ENTRIES if by[e] is not None)
                        + (f"; not with any sensor tried: {', '.join(worst)}" if worst else ""))
             if n > 1:
-                off = [ENTRIES.index("K[01]"), ENTRIES.index("R[01]")]
                 out.append(f"    records whose mean has a {self.target:g} % standard error, with the "
                            f"{sensor_label(*self.sensors[0])} sensor: "
                            + ", ".join(f"{ENTRIES[j]} {self.records[a, 0, j]}" for j in off)
                            + " (averaging does not remove a bias; the seeds' mean error ± its standard error: "
                            + ", ".join(f"{ENTRIES[j]} {self.mean[a, 0, j]:+.1f} ± {self.sd[a, 0, j] / np.sqrt(n):.1f} %"
                                        for j in off) + ")")
-            off = [ENTRIES.index("K[01]"), ENTRIES.index("R[01]")]
-            out.append(f"    information limit of one record (no unbiased estimator scatters less), with the "
+            out.append(f"    information limit of one record (the Cramér-Rao bound of its collective angle and grip "
+                       f"rate: no unbiased estimator scatters less), with the "
                        f"{sensor_label(*self.sensors[0])} sensor: "
                        + ", ".join(f"{ENTRIES[j]} {self.bound_sd[a, 0, j]:.1f} %" for j in off)
                        + (", the fit's SD " + ", ".join(f"{self.sd[a, 0, j]:.1f} %" for j in off) if n > 1 else "")

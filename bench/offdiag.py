@@ -45,7 +45,9 @@ Modes (each prints mean ± SD over the seeds of the % errors of K00 K01 K11 R00 
   route's scatter over the seeds, the standard error a 10 records' mean could reach at best,
   and the records a 5 % standard error needs at best, and the bound of an estimator that does
   not use the coupling's symmetry (``coupling="free"``, as the noise-weighted fit reads it from
-  the collective equation) (``--families``, default ``realistic``);
+  the collective equation), and the bound with the gyroscopes' own collective rate as a third
+  channel (its noise from the rig's gyroscope density through the rate model) (``--families``,
+  default ``realistic``);
 * ``measured DIR``: the per-seed RESULT.json of ``bench/measured.py -o DIR``: each entry's mean
   error over seeds, its standard error, coverage of the 95 % intervals, and the off-diagonal
   errors relative to the matrix's scale (its 2-norm, and sqrt(K00 K11)).
@@ -450,14 +452,16 @@ def bound(b: Bench, names, seeds):
     from pilotdyn.io.measured import exported_truth
     from pilotdyn.validation.information import motion_bound
 
-    from pilotdyn.validation.information import FREE_ENTRIES
+    from pilotdyn.simulation.sensor_errors import DEG
+    from pilotdyn.validation.information import FREE_ENTRIES, gyroscope_collective_rate_density
 
     print("| family | entry | plain route, mean ± SD % | bound, SD % (mean over seeds) | fit SD / bound | "
           "10 records' mean at the bound: SE % | records for a 5 % SE at the bound | bound with a free coupling, "
-          "SD % | fit SD / it |\n|---|---|---|---|---|---|---|---|---|")
+          "SD % | fit SD / it | bound with the gyroscopes' collective rate as a third channel, SD % |"
+          "\n|---|---|---|---|---|---|---|---|---|---|")
     free_index = [FREE_ENTRIES.index(e) for e in ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]")]
     for fam in names:
-        errs, bounds, free = [], [], []
+        errs, bounds, free, third = [], [], [], []
         for s in seeds:
             mech, exp, motion, _ = b.motion(b.exported(fam, s))
             errs.append(b.error(mech, motion))
@@ -465,12 +469,16 @@ def bound(b: Bench, names, seeds):
             bounds.append(motion_bound(mech, b.sim.truth.law, b.gravity, motion, q, v).percent)
             free.append(motion_bound(mech, b.sim.truth.law, b.gravity, motion, q, v,
                                      coupling="free").percent[free_index])
-        errs, bd, fr = np.array(errs), np.mean(bounds, axis=0), np.mean(free, axis=0)
+            dens = gyroscope_collective_rate_density(mech, [m.segment for m in exp.mounts],
+                                                     imperfections(fam).gyro_noise_density_dps * DEG)
+            third.append(motion_bound(mech, b.sim.truth.law, b.gravity, motion, q, v,
+                                      collective_rate_density=dens if dens > 0 else None).percent)
+        errs, bd, fr, th = np.array(errs), np.mean(bounds, axis=0), np.mean(free, axis=0), np.mean(third, axis=0)
         sd = errs.std(axis=0, ddof=1) if len(errs) > 1 else np.full(6, np.nan)
         for j, lab in enumerate(LABELS):
             print(f"| {fam} | {lab} | {errs[:, j].mean():+.1f} ± {sd[j]:.1f} | {bd[j]:.2f} | {sd[j] / bd[j]:.2f} | "
                   f"{bd[j] / np.sqrt(10):.2f} | {int(max(1, np.ceil((bd[j] / 5.0) ** 2)))} | {fr[j]:.2f} | "
-                  f"{sd[j] / fr[j]:.2f} |", flush=True)
+                  f"{sd[j] / fr[j]:.2f} | {th[j]:.2f} |", flush=True)
 
 
 def _noise_weighted_iv(mech, motion, exp, theta0, grip_snr=False, hp=0.3, passes=6, trim=1.0,

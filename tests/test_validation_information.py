@@ -140,3 +140,18 @@ def test_a_free_coupling_knows_less_than_a_symmetric_one():
         assert free.stderr[free.entries.index(name)] >= 0.999 * sym.stderr[sym.entries.index(name)]
     with pytest.raises(PilotdynError, match="coupling"):
         impedance_bound(M, K, R, B, t, a, ec, eg, coupling="both")
+
+
+def test_a_third_channel_adds_information_and_a_useless_one_none():
+    """The collective's rate measured on its own: a precise one makes the collective entries
+    better known, one a thousand times noisier than the angle's derivative changes nothing."""
+    rng = np.random.default_rng(9)
+    a = _seat(rng)
+    t = np.arange(N) / RATE
+    ec, eg = SIG_C * rng.standard_normal(N), SIG_G * rng.standard_normal(N)
+    two = impedance_bound(M, K, R, B, t, a, ec, eg)
+    dens_angle = SIG_C * np.sqrt(2 / RATE)                  # one-sided density of the angle noise
+    good = impedance_bound(M, K, R, B, t, a, ec, eg, collective_rate_density=dens_angle * 2 * np.pi * 0.5)
+    useless = impedance_bound(M, K, R, B, t, a, ec, eg, collective_rate_density=1e3 * dens_angle * 2 * np.pi * 50)
+    assert good.stderr[0] < 0.9 * two.stderr[0] and good.stderr[3] < 0.9 * two.stderr[3]
+    np.testing.assert_allclose(useless.stderr, two.stderr, rtol=1e-4)

@@ -42,7 +42,8 @@ from scipy.signal import csd
 
 from ..errors import PilotdynError
 
-__all__ = ["ImpedanceBound", "impedance_bound", "motion_bound", "ENTRIES", "FREE_ENTRIES"]
+__all__ = ["ImpedanceBound", "impedance_bound", "motion_bound", "gyroscope_collective_rate_density", "ENTRIES",
+           "FREE_ENTRIES"]
 
 #: the impedance's independent entries (``coupling="symmetric"``), the order of :attr:`ImpedanceBound.stderr`
 ENTRIES = ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]")
@@ -93,7 +94,7 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
                     grip_rate_error: np.ndarray, low_hz: float = 0.3, high_hz: float | None = None,
                     nperseg: int = 256, cross: bool = True,
                     systematic: str = "remove", motion: np.ndarray | None = None,
-                    coupling: str = "symmetric") -> ImpedanceBound:
+                    coupling: str = "symmetric", collective_rate_density: float | None = None) -> ImpedanceBound:
     """The Cramér-Rao (Gauss-Markov) bound of one record on the impedance (module docstring).
 
     Parameters
@@ -140,6 +141,11 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         of every estimator; ``free``: each equation's coupling its own unknown
         (:data:`FREE_ENTRIES`), the bound of an estimator that does not use the symmetry, as the
         noise-weighted fit reading the coupling from the collective equation.
+    collective_rate_density : float, optional
+        rad/s/√Hz (one-sided): a third channel, the collective's rate as the gyroscopes alone
+        measure it, with white noise of this density independent of the other two (the
+        smoother fuses it into the collective angle; as its own channel it bounds what a
+        better fusion could add).
 
     Returns
     -------
@@ -205,15 +211,18 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
     Sgg = np.interp(freqs[k], f_w, pgg.real)
     Scg = (np.interp(freqs[k], f_w, pcg.real) + 1j * np.interp(freqs[k], f_w, pcg.imag)) if cross \
         else np.zeros(k.size, complex)
-    Sig = np.empty((k.size, 2, 2), complex)
+    ch = 2 if collective_rate_density is None else 3
+    Sig = np.zeros((k.size, ch, ch), complex)
     Sig[:, 0, 0], Sig[:, 1, 1], Sig[:, 0, 1], Sig[:, 1, 0] = Scc, Sgg, Scg, np.conj(Scg)
+    if ch == 3:
+        Sig[:, 2, 2] = float(collective_rate_density) ** 2
     Sig *= n * rate / 2.0                                            # E|DFT|² of the errors
     A = np.fft.rfft(a - a.mean(axis=0), axis=0)[k]                   # (m, 3)
     Z = K[None] - w[:, None, None] ** 2 * M[None] + 1j * w[:, None, None] * R[None]   # (m, 2, 2)
     z = np.linalg.solve(Z, (A @ b.T)[:, :, None])                    # (m, 2, 1), Z z = b a
     pairs = _SYM if coupling == "symmetric" else _FREE
     m = len(pairs)
-    D = np.empty((k.size, 2, 2 * m), complex)
+    D = np.empty((k.size, ch, 2 * m), complex)
     for p in range(2 * m):
         E = np.zeros((2, 2))
         i, j = pairs[p % m]
@@ -223,6 +232,8 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         dZ = E[None] * (1.0 if p < m else 1j * w[:, None, None])
         dz = -np.linalg.solve(Z, dZ @ z)[:, :, 0]                    # ∂z/∂θ_p = -Z⁻¹ ∂Z z
         D[:, 0, p], D[:, 1, p] = dz[:, 0], 1j * w * dz[:, 1]         # (z_c, ż_g)
+        if ch == 3:
+            D[:, 2, p] = 1j * w * dz[:, 0]                           # ż_c, the gyroscopes' own
     F = 2.0 * np.real(np.einsum("kip,kiq->pq", D.conj(), np.linalg.solve(Sig, D)))
     try:
         cov = np.linalg.inv(F)
@@ -238,7 +249,7 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
 
 def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray, v_true: np.ndarray,
                  edge: float = 1.0, low_hz: float = 0.3, nperseg: int = 256,
-                 coupling: str = "symmetric") -> ImpedanceBound:
+                 coupling: str = "symmetric", collective_rate_density: float | None = None) -> ImpedanceBound:
     """The information limit of a reconstructed motion on the impedance, at a known law.
 
     The errors are the motion's collective coordinate and grip rate minus the true ones, their
@@ -268,6 +279,8 @@ def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray
         Samples per Welch segment.
     coupling : {'symmetric', 'free'}
         As :func:`impedance_bound`'s.
+    collective_rate_density : float, optional
+        As :func:`impedance_bound`'s (:func:`gyroscope_collective_rate_density`).
 
     Returns
     -------
@@ -288,4 +301,32 @@ def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray
     return impedance_bound(M, K, R, seat_input(mechanism), t[keep], np.asarray(motion.seat_acceleration)[keep],
                            motion.q[keep, COLLECTIVE] - q_true[keep, COLLECTIVE],
                            motion.v[keep, GRIP] - v_true[keep, GRIP], low_hz=low_hz, nperseg=nperseg,
-                           motion=signals, coupling=coupling)
+                           motion=signals, coupling=coupling, collective_rate_density=collective_rate_density)
+
+
+def gyroscope_collective_rate_density(mechanism, segments, gyro_density: float) -> float:
+    """The noise density of the collective's rate as the gyroscopes alone measure it.
+
+    The least-squares estimate of the mechanism's two rates from the gyroscopes on
+    ``segments`` (each axis white with ``gyro_density``; the rate model at ``q0``,
+    :func:`pilotdyn.estimation.calibration.rate_model`) projected on the collective coordinate.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    segments : sequence of str
+        The segments carrying a gyroscope (one per sensor).
+    gyro_density : float
+        rad/s/√Hz, per axis (one-sided).
+
+    Returns
+    -------
+    float
+        rad/s/√Hz.
+    """
+    from ..estimation.calibration import rate_model
+
+    model = rate_model(mechanism, set(segments))
+    G = sum(model.segment_rates[s].T @ model.segment_rates[s] for s in segments)
+    c = model.collective
+    return float(gyro_density) * float(np.sqrt(c @ np.linalg.solve(G, c)))

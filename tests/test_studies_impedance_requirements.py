@@ -99,7 +99,12 @@ def test_design_reports_the_impedance_requirements(tmp_path, capsys):
     assert [t["collective_sensor"] for t in doc["table"]] == ["12 bits, 0.005 deg", "14 bits, 0.0015 deg",
                                                              "16 bits, 0.0005 deg", "exact"]
     assert all(math.isfinite(v) for t in doc["table"] for v in t["rms_percent"].values())
-    assert "per collective sensor" in capsys.readouterr().out
+    # each record's information limit, the coarsest sensor's the largest on the off-diagonal
+    limits = [t["bound_sd_percent"]["R[01]"] for t in doc["table"]]
+    assert all(v > 0 for v in limits) and limits[0] == max(limits)
+    assert all(t["records_at_bound"]["R[01]"] >= 1 for t in doc["table"])
+    out = capsys.readouterr().out
+    assert "per collective sensor" in out and "information limit of one record" in out
     assert (tmp_path / "D" / "impedance-requirements.png").stat().st_size > 10_000
     # a bad rig file is refused before any work, naming it
     assert main(["design", str(scen), "--law", "lvi-bias", "--records", "1", "--no-placement",

@@ -19,18 +19,21 @@ are Gaussian, stationary and independent of the seat input, with auto- and cross
 
 (``n`` samples at ``f_s``; ``S`` one-sided) and ``F⁻¹`` bounds the covariance of every unbiased
 estimator of ``θ`` from those channels (Cramér-Rao). For errors that are not Gaussian it is
-the covariance of the best linear unbiased estimator with those spectra (Gauss-Markov): every
-least-squares, instrumental-variable or weighted fit of pilotdyn is one of those. ``M`` and
-``b`` are taken as known (they come from the body model) and the seat acceleration as exact,
-so the bound is a floor: the record cannot tell the entries better, whatever the estimator
-does with it.
+the covariance of the best linear unbiased estimator with those spectra (Gauss-Markov), which
+bounds every least-squares and instrumental-variable fit (a weighted fit whose weights come
+from the record, to first order). ``M`` and ``b`` are taken as known (they come from the body
+model) and the seat acceleration as exact, so the bound is a floor: the record cannot tell
+the entries better, whatever the estimator does with it.
 
 On a simulated record the error spectra are measured, not modelled: the record's channels
-minus the simulation's own, by Welch's method. That is what makes the bound one of the chain,
-not of an idealised sensor (the collective equation's in-band residual is 12-34 times what a
-white-noise model of the sensors predicts on the virtual measured test, docs/measured.md).
-``bench/offdiag.py bound`` and ``pilotdyn design`` (the impedance requirements) report it
-beside the fit's own scatter.
+minus the simulation's own, by Welch's method, after the errors' systematic part (a
+combination of the true motion: a clock shift, a gain, a cross-talk; a bias of the record, not
+noise) is regressed out. That is what makes the bound one of the chain, not of an idealised
+sensor (the collective equation's in-band residual is 12-34 times what a white-noise model of
+the sensors predicts on the virtual measured test, docs/measured.md). Options: the coupling
+left free (each equation its own, the bound of a fit that does not use the symmetry), and the
+gyroscopes' own collective rate as a third channel. ``bench/offdiag.py bound`` and ``pilotdyn
+design`` (the impedance requirements) report the bound beside the fit's own scatter.
 """
 
 from __future__ import annotations

@@ -453,7 +453,8 @@ def bound(b: Bench, names, seeds):
     from pilotdyn.validation.information import motion_bound
 
     from pilotdyn.simulation.sensor_errors import DEG
-    from pilotdyn.validation.information import FREE_ENTRIES, gyroscope_collective_rate_density
+    from pilotdyn.validation.information import (FREE_ENTRIES, gyroscope_collective_rate_density,
+                                                 records_for_standard_error)
 
     print("| family | entry | plain route, mean ± SD % | bound, SD % (mean over seeds) | fit SD / bound | "
           "10 records' mean at the bound: SE % | records for a 5 % SE at the bound | bound with a free coupling, "
@@ -477,7 +478,7 @@ def bound(b: Bench, names, seeds):
         sd = errs.std(axis=0, ddof=1) if len(errs) > 1 else np.full(6, np.nan)
         for j, lab in enumerate(LABELS):
             print(f"| {fam} | {lab} | {errs[:, j].mean():+.1f} ± {sd[j]:.1f} | {bd[j]:.2f} | {sd[j] / bd[j]:.2f} | "
-                  f"{bd[j] / np.sqrt(10):.2f} | {int(max(1, np.ceil((bd[j] / 5.0) ** 2)))} | {fr[j]:.2f} | "
+                  f"{bd[j] / np.sqrt(10):.2f} | {records_for_standard_error(bd[j], 5.0)} | {fr[j]:.2f} | "
                   f"{sd[j] / fr[j]:.2f} | {th[j]:.2f} |", flush=True)
 
 

@@ -209,13 +209,17 @@ class ImpedanceRequirements:
     def records_at_bound(self) -> np.ndarray:
         """Records whose average could reach a standard error of the target at best,
         ``ceil((bound_sd/target)²)`` (at least 1), shape (n_amplitudes, n_sensors, 6)."""
-        return np.maximum(1, np.ceil((self.bound_sd / self.target) ** 2)).astype(int)
+        from ..validation.information import records_for_standard_error
+
+        return records_for_standard_error(self.bound_sd, self.target)
 
     @property
     def records(self) -> np.ndarray:
         """Records whose average has a standard error of the target, ``ceil((SD/target)²)`` (at
         least 1), shape (n_amplitudes, n_sensors, 6); it cannot remove the mean error."""
-        return np.maximum(1, np.ceil((self.sd / self.target) ** 2)).astype(int)
+        from ..validation.information import records_for_standard_error
+
+        return records_for_standard_error(self.sd, self.target)
 
     def to_dict(self) -> dict:
         """The ``impedance_requirements`` entry of design.json."""

@@ -45,8 +45,8 @@ from scipy.signal import csd
 
 from ..errors import PilotdynError
 
-__all__ = ["ImpedanceBound", "impedance_bound", "motion_bound", "gyroscope_collective_rate_density", "ENTRIES",
-           "FREE_ENTRIES"]
+__all__ = ["ImpedanceBound", "impedance_bound", "motion_bound", "gyroscope_collective_rate_density",
+           "records_for_standard_error", "ENTRIES", "FREE_ENTRIES"]
 
 #: the impedance's independent entries (``coupling="symmetric"``), the order of :attr:`ImpedanceBound.stderr`
 ENTRIES = ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]")
@@ -55,6 +55,24 @@ ENTRIES = ("K[00]", "K[01]", "K[11]", "R[00]", "R[01]", "R[11]")
 FREE_ENTRIES = ("K[00]", "K[01]", "K[10]", "K[11]", "R[00]", "R[01]", "R[10]", "R[11]")
 _SYM = ((0, 0), (0, 1), (1, 1))
 _FREE = ((0, 0), (0, 1), (1, 0), (1, 1))
+
+
+def records_for_standard_error(sd_percent, target_percent: float) -> np.ndarray:
+    """Records whose mean has a standard error of ``target_percent`` when one record's scatter
+    is ``sd_percent``: ``ceil((sd / target)²)``, at least 1 (averaging cannot remove a bias).
+
+    Parameters
+    ----------
+    sd_percent : array_like
+        %, one record's standard deviation per entry (any shape).
+    target_percent : float
+        %.
+
+    Returns
+    -------
+    ndarray of int, the shape of ``sd_percent``
+    """
+    return np.maximum(1, np.ceil((np.asarray(sd_percent, dtype=float) / float(target_percent)) ** 2)).astype(int)
 
 
 @dataclass(frozen=True)
@@ -89,7 +107,14 @@ class ImpedanceBound:
     def records_for(self, target_percent: float) -> np.ndarray:
         """Records whose mean can reach a standard error of ``target_percent`` at best,
         ``ceil((percent / target)²)`` (at least 1), shape (p,)."""
-        return np.maximum(1, np.ceil((self.percent / float(target_percent)) ** 2)).astype(int)
+        return records_for_standard_error(self.percent, target_percent)
+
+
+def _response(M, K, R, b, A, w):
+    """``Z(ω) = K - ω² M + iω R`` (m, 2, 2) and the model's ``z = Z⁻¹ b a`` (m, 2, 1) on the
+    bins ``w`` (rad/s, (m,)) for the seat acceleration's DFT ``A`` (m, 3)."""
+    Z = K[None] - w[:, None, None] ** 2 * M[None] + 1j * w[:, None, None] * R[None]
+    return Z, np.linalg.solve(Z, (A @ b.T)[:, :, None])
 
 
 def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray, seat_input: np.ndarray,
@@ -183,10 +208,8 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         # coordinates, rates and accelerations: a gain, a time shift, a cross-talk, the
         # record's systematic error, which makes a bias, not scatter) regressed out
         if motion is None:                                           # the model's, periodic
-            full = np.fft.rfftfreq(n, 1.0 / rate)[1:]
-            wf = 2.0 * np.pi * full
-            Zf = K[None] - wf[:, None, None] ** 2 * M[None] + 1j * wf[:, None, None] * R[None]
-            zf = np.linalg.solve(Zf, (np.fft.rfft(a - a.mean(axis=0), axis=0)[1:] @ b.T)[:, :, None])[:, :, 0]
+            wf = 2.0 * np.pi * np.fft.rfftfreq(n, 1.0 / rate)[1:]
+            zf = _response(M, K, R, b, np.fft.rfft(a - a.mean(axis=0), axis=0)[1:], wf)[1][:, :, 0]
             X = np.column_stack([np.fft.irfft(np.r_[0.0, (1j * wf) ** d * zf[:, c]], n=n)
                                  for c in range(2) for d in range(3)])
         else:
@@ -220,9 +243,7 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
     if ch == 3:
         Sig[:, 2, 2] = float(collective_rate_density) ** 2
     Sig *= n * rate / 2.0                                            # E|DFT|² of the errors
-    A = np.fft.rfft(a - a.mean(axis=0), axis=0)[k]                   # (m, 3)
-    Z = K[None] - w[:, None, None] ** 2 * M[None] + 1j * w[:, None, None] * R[None]   # (m, 2, 2)
-    z = np.linalg.solve(Z, (A @ b.T)[:, :, None])                    # (m, 2, 1), Z z = b a
+    Z, z = _response(M, K, R, b, np.fft.rfft(a - a.mean(axis=0), axis=0)[k], w)   # Z z = b a
     pairs = _SYM if coupling == "symmetric" else _FREE
     m = len(pairs)
     D = np.empty((k.size, ch, 2 * m), complex)
@@ -244,7 +265,7 @@ def impedance_bound(mass: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
         raise PilotdynError(f"impedance bound: the record carries no information on the impedance between "
                             f"{freqs[k[0]]:g} and {freqs[k[-1]]:g} Hz (no seat input there?)") from None
     se = np.sqrt(np.diag(cov))
-    theta = np.array([X[i, j] for X in (K, R) for i, j in pairs])
+    theta = np.array([mat[i, j] for mat in (K, R) for i, j in pairs])
     return ImpedanceBound(covariance=cov, stderr=se, percent=100.0 * se / np.abs(theta), n_samples=n,
                           frequencies=(float(freqs[k[0]]), float(freqs[k[-1]])),
                           entries=ENTRIES if coupling == "symmetric" else FREE_ENTRIES)
@@ -256,8 +277,9 @@ def motion_bound(mechanism, law, gravity: np.ndarray, motion, q_true: np.ndarray
     """The information limit of a reconstructed motion on the impedance, at a known law.
 
     The errors are the motion's collective coordinate and grip rate minus the true ones, their
-    systematic part (a combination of the true ``z``, ``ż``, ``z̈``) regressed out; the model is the law's reduced impedance and the body model's reduced inertia and seat input
-    at ``q0`` (:func:`pilotdyn.estimation.impedance.impedance_of_law`,
+    systematic part (a combination of the true ``z``, ``ż``, ``z̈``) regressed out; the model is
+    the law's reduced impedance and the body model's reduced inertia and seat input at ``q0``
+    (:func:`pilotdyn.estimation.impedance.impedance_of_law`,
     :func:`pilotdyn.estimation.impedance.seat_input`), driven by the motion's seat acceleration.
 
     Parameters

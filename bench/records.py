@@ -51,7 +51,7 @@ def main(argv=None):
     ap.add_argument("--impedance-order", default="first", choices=["first", "second", "auto"],
                     help="each record's impedance fit (identify_records impedance_order)")
     ap.add_argument("--estimate-cocontraction", action="store_true",
-                    help="identify_records(cocontraction='shared'): estimate a co-contraction shared by the records")
+                    help="identify_records(cocontraction='common'): estimate a co-contraction common to the records")
     a = ap.parse_args(argv)
     if a.design:
         scenarios = [load_scenario(p) for p in sorted(Path(a.design).glob("record-*.toml"))]
@@ -79,7 +79,7 @@ def main(argv=None):
             motions.append(reconstruct(mech, exp, gravity=g))
             seats.append(exp.seat_position)
         res = identify_records([m for _, _, m in recs], motions, a.law, g, seat_positions=seats,
-                               cocontraction="shared" if a.estimate_cocontraction else "none",
+                               cocontraction="common" if a.estimate_cocontraction else "none",
                                impedance_order=a.impedance_order)
         chi2s.append(res.reduced_chi2)
         flagged.append(res.reduced_chi2 > res.chi2_threshold)
@@ -111,7 +111,7 @@ def main(argv=None):
     print(f"reduced chi-square per seed: {' '.join(f'{c:.2f}' for c in chi2s)}; threshold {res.chi2_threshold:.3f} "
           f"(dof {res.dof}); records called inconsistent in {sum(flagged)} of {len(flagged)} seeds")
     if res.cocontraction is not None:
-        print(f"last seed's shared co-contraction estimate (N m): {np.round(res.cocontraction[0], 3).tolist()} "
+        print(f"last seed's common co-contraction estimate (N m): {np.round(res.cocontraction[0], 3).tolist()} "
               f"± {np.round(res.cocontraction[1], 3).tolist()}")
     if a.json:
         Path(a.json).write_text(json.dumps({"level": a.level, "seeds": a.seeds, "records": len(recs),

@@ -1,4 +1,4 @@
-"""One law from several records (issue 15, item 4): k and r shared, each record's preload its own."""
+"""One law from several records (issue 15, item 4): k and r common to them, each record's preload its own."""
 
 import json
 
@@ -134,14 +134,14 @@ def test_records_without_cocontraction_are_consistent(four_records):
     assert d["records_consistent"] and d["consistency_test"]["dof"] == 12
 
 
-def test_a_shared_cocontraction_is_estimated_or_said_undetermined(four_records):
-    """cocontraction='shared' adds six moments: with four records the stiffness part is square
+def test_a_common_cocontraction_is_estimated_or_said_undetermined(four_records):
+    """cocontraction='common' adds six moments: with four records the stiffness part is square
     (12 entries, 6 k + 6 moments), so what it cannot determine carries large standard errors
     and the flag, never a silently wrong value."""
     mechs = [m for _, _, m in four_records]
     motions, seats = noisy_motions(four_records)
     res = identify_records(mechs, motions, "lvo-bias", gravity_vector(True), seat_positions=seats,
-                           cocontraction="shared")
+                           cocontraction="common")
     truth = four_records[0][1].truth.law
     ref = np.array([truth.parameter_value(p) for p in res.parameters])
     assert res.dof == 6 and res.cocontraction is not None and res.cocontraction[0].shape == (6,)

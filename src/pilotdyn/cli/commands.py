@@ -563,7 +563,7 @@ def cmd_identify(args) -> int:
     if len(args.experiment) > 1 or args.method == "impedance-stack":
         return _identify_records(args)
     if getattr(args, "cocontraction", "none") != "none":
-        raise PilotdynError("--cocontraction shared combines several records (one record's co-contraction cannot "
+        raise PilotdynError("--cocontraction common combines several records (one record's co-contraction cannot "
                             "be told from its stiffness); give several experiment files")
     args.experiment = args.experiment[0]
     if args.method is not None and args.method not in METHODS:

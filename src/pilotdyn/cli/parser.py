@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Identify a joint law from an experiment file by the power balance; "
                                    "print the route taken, the parameters with standard errors and flags, the "
                                    "arm's impedance on (collective, grip) and the identifiability analysis. With "
-                                   "several experiment files (different postures): one law, k and r shared, each "
+                                   "several experiment files (different postures): one law, k and r common to them, each "
                                    "record's preload its own (method impedance-stack, docs/identifiability.md).",
                        epilog=ROUTE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiment", nargs="+", help="experiment file(s) (HDF5); several: one law from all")
@@ -332,10 +332,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --inertia estimate: the prior relative standard deviation of the collective's mass "
                         "(lever and grip head; its inertia with it), e.g. 0.01 once it is weighed (default: "
                         "--body-uncertainty's)")
-    p.add_argument("--cocontraction", choices=["none", "shared"], default="none",
+    p.add_argument("--cocontraction", choices=["none", "common"], default="none",
                    help="several records: 'none' (default) takes each record's preload as its minimum-norm "
-                        "equilibrium preload (said in RESULT.json); 'shared' also estimates six co-contraction "
-                        "moments shared by the records (needs more than 4 records to be determined and tested; "
+                        "equilibrium preload (said in RESULT.json); 'common' also estimates six co-contraction "
+                        "moments common to the records (needs more than 4 records to be determined and tested; "
                         "docs/identifiability.md)")
     p.add_argument("--geometry-uncertainty", metavar="SHOULDER_M,GRIP_M", type=_geometry_uncertainty, default=None,
                    help="standard deviations (m) of each coordinate of the shoulder centre and of the grip point "

@@ -10,7 +10,7 @@ enters each record's impedance linearly:
 
 ``N_r`` the six arm rows of record r's ``dq/dz`` at its ``q0``, ``G_r(m0_r)`` the geometric
 stiffness of its preload and ``H_r`` that of gravity (both from the model, no parameter).
-The shared ``k`` and ``r`` then follow by weighted least squares over the records (weights:
+The common ``k`` and ``r`` then follow by weighted least squares over the records (weights:
 the inverse of each record's impedance covariance), a minimum-distance estimator; standard
 errors from that fit, scaled up by the square root of its reduced chi-square when it
 exceeds 1 (model error that the per-record covariances do not carry).
@@ -50,7 +50,7 @@ __all__ = ["RecordsIdentification", "identify_records", "impedance_design", "law
 
 #: False-alarm probability of the records' consistency test: the stack's chi-square is compared
 #: with the (1 - alpha) quantile of the chi-square distribution with its degrees of freedom
-#: (6 impedance entries per record minus the shared parameters), so records consistent with one
+#: (6 impedance entries per record minus the common parameters), so records consistent with one
 #: law are called inconsistent with probability alpha when their covariances are calibrated
 #: (measured false-alarm and detection rates in docs/identifiability.md).
 INCONSISTENCY_ALPHA = 0.01
@@ -62,7 +62,7 @@ def inconsistency_threshold(dof: int, alpha: float = INCONSISTENCY_ALPHA) -> flo
     Parameters
     ----------
     dof : int
-        Degrees of freedom of the stack (impedance entries minus shared parameters).
+        Degrees of freedom of the stack (impedance entries minus common parameters).
     alpha : float
         False-alarm probability.
 
@@ -145,13 +145,13 @@ def impedance_design(mechanism: Mechanism, kind: str, gravity: np.ndarray):
 #: Jackknife blocks of each record's impedance covariance (its correlation is the jackknife's:
 #: identify_impedance(covariance="jackknife"); 30 blocks of about 1 s on a 30 s record).
 IMPEDANCE_BLOCKS = 30
-#: Labels of the shared co-contraction moments (law coordinates, segment-fixed axes), N m.
+#: Labels of the common co-contraction moments (law coordinates, segment-fixed axes), N m.
 COCONTRACTION_LABELS = ("cocontraction shoulder x", "cocontraction shoulder y", "cocontraction shoulder z",
                         "cocontraction elbow z", "cocontraction wrist x", "cocontraction wrist y")
 
 
 def cocontraction_design(mechanism: Mechanism) -> np.ndarray:
-    """How shared co-contraction moments enter one record's stiffness.
+    """How common co-contraction moments enter one record's stiffness.
 
     A co-contraction ``m_cc`` (N m on the six law coordinates, segment-fixed axes) acts at a
     posture through its self-equilibrated part ``S_r m_cc``
@@ -182,7 +182,7 @@ def cocontraction_design(mechanism: Mechanism) -> np.ndarray:
 
 @dataclass(frozen=True)
 class RecordsIdentification:
-    """A law's stiffnesses and dampings shared by several records, each with its own preload.
+    """A law's stiffnesses and dampings common to several records, each with its own preload.
 
     Attributes
     ----------
@@ -215,7 +215,7 @@ class RecordsIdentification:
     chi2_threshold : float
         :func:`inconsistency_threshold` of ``dof``: above it the records are called inconsistent.
     cocontraction : (ndarray (6,), ndarray (6,)) or None
-        With ``cocontraction='shared'``: the shared co-contraction moments and their standard
+        With ``cocontraction='common'``: the common co-contraction moments and their standard
         errors, N m (inf: undetermined).
     """
 
@@ -249,7 +249,7 @@ class RecordsIdentification:
             The records' files.
         imposed : list of JointLaw or None, optional
             Each record's imposed law (truth); the first gives ``imposed`` and
-            ``error_percent`` of the shared parameters.
+            ``error_percent`` of the common parameters.
         mechanisms : list of Mechanism, optional
             With ``imposed``: each record's impedance is compared with its imposed one.
         gravity : ndarray of shape (3,), optional
@@ -279,7 +279,7 @@ class RecordsIdentification:
             entry = {"file": names[r] if names else None, "preload": m0.tolist(),
                      "preload_source": ("minimum-norm equilibrium preload (assumed)" if self.cocontraction is None
                                         else "minimum-norm equilibrium preload + the self-equilibrated part of "
-                                             "the shared co-contraction (estimated)")}
+                                             "the common co-contraction (estimated)")}
             if imposed is not None and mechanisms is not None:
                 entry["impedance"] = imp.to_dict(mechanisms[r], imposed[r], gravity)
             else:
@@ -289,7 +289,7 @@ class RecordsIdentification:
         if self.cocontraction is not None:
             out_cc = {"labels": list(COCONTRACTION_LABELS), "value": self.cocontraction[0].tolist(),
                       "stderr": [float(e) if np.isfinite(e) else None for e in self.cocontraction[1]],
-                      "unit": "N m", "meaning": "co-contraction moments shared by the records (segment-fixed "
+                      "unit": "N m", "meaning": "co-contraction moments common to the records (segment-fixed "
                                                 "axes); each record carries their self-equilibrated part"}
         out = {"law": self.kind, "method": self.method, "records": records, "parameters": params,
                "cocontraction": out_cc,
@@ -299,7 +299,7 @@ class RecordsIdentification:
                "identifiability": self.identifiability.to_dict(),
                "preload_assumption": (PRELOAD_ASSUMPTION if self.cocontraction is None else
                                       "each record's preload is its minimum-norm equilibrium preload plus the "
-                                      "self-equilibrated part of a co-contraction shared by the records "
+                                      "self-equilibrated part of a co-contraction common to the records "
                                       "(estimated)"),
                "records_consistent": bool(self.reduced_chi2 <= self.chi2_threshold or len(self.preloads) < 2),
                "consistency_test": {"dof": self.dof, "alpha": INCONSISTENCY_ALPHA,
@@ -316,13 +316,13 @@ class RecordsIdentification:
 
 
 def stack(designs, impedances, kind: str, extra_labels=()):
-    """Weighted least squares of the shared law on the records' impedances.
+    """Weighted least squares of the common law on the records' impedances.
 
     Parameters
     ----------
     designs : list of (A (6, n_p), known (6,)) or (A, known, extra (6, n_e))
         Per record, :func:`impedance_design`'s first two outputs; ``extra``: columns of further
-        unknowns shared by the records (the co-contraction moments, :func:`cocontraction_design`).
+        unknowns common to the records (the co-contraction moments, :func:`cocontraction_design`).
     impedances : list of (values (6,), covariance (6, 6))
         Per record, ``(K11, K12, K22, R11, R12, R22)`` and its covariance.
     kind : str
@@ -367,7 +367,7 @@ def stack(designs, impedances, kind: str, extra_labels=()):
 def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: float = 1.0,
                      inertia: float | None = None, seat_positions=None, cocontraction: str = "none",
                      impedance_order: str = "default") -> RecordsIdentification:
-    """Identify one law (shared ``k``, ``r``) from several records (module docstring).
+    """Identify one law (common ``k``, ``r``) from several records (module docstring).
 
     Parameters
     ----------
@@ -399,13 +399,13 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
         ``high``, -0.8 % at ``low``; first order -0.4 % and -0.2 %); on exact motion of large
         amplitude the first-order model's own error (0.4 % per record on 6 s of
         ``table12-xyz``, 8 % on the stack) is what is left, and the second-order fit removes it.
-    cocontraction : {'none', 'shared'}
+    cocontraction : {'none', 'common'}
         ``none``: each record's preload is its minimum-norm equilibrium preload
-        (:data:`PRELOAD_ASSUMPTION`). ``shared``: the records also share co-contraction moments
+        (:data:`PRELOAD_ASSUMPTION`). ``common``: the records also share co-contraction moments
         ``m_cc`` (six, N m, segment-fixed axes) whose self-equilibrated part at each posture is
         added (:func:`cocontraction_design`) and estimated with ``k`` and ``r``. Each record's
         own co-contraction cannot be determined (4 moments against its 3 stiffness entries,
-        which ``k`` enters too); a shared one needs records whose stiffness entries outnumber
+        which ``k`` enters too); a common one needs records whose stiffness entries outnumber
         the 6 stiffnesses and 6 moments (more than 4 records; with 4 the stiffness part is square
         and nothing is left to test it).
 
@@ -423,12 +423,12 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
                             f"not {kind}")
     if len(mechanisms) != len(motions) or not motions:
         raise PilotdynError("give one motion per record")
-    if cocontraction not in ("none", "shared"):
-        raise PilotdynError(f"cocontraction must be 'none' or 'shared', got {cocontraction!r}")
+    if cocontraction not in ("none", "common"):
+        raise PilotdynError(f"cocontraction must be 'none' or 'common', got {cocontraction!r}")
     if impedance_order not in ("default", "first", "second", "auto"):
         raise PilotdynError(f"impedance_order must be default, first, second or auto, got {impedance_order!r}")
-    if cocontraction == "shared" and inertia is not None:
-        raise PilotdynError("a shared co-contraction is not estimated together with the inertia (--inertia estimate)")
+    if cocontraction == "common" and inertia is not None:
+        raise PilotdynError("a common co-contraction is not estimated together with the inertia (--inertia estimate)")
     if seat_positions is not None and len(seat_positions) != len(motions):
         raise PilotdynError("give one seat position per record")
     impedances, designs, preloads, phis = [], [], [], []
@@ -455,13 +455,13 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
                                  instrument_input=inst, blocks=IMPEDANCE_BLOCKS, covariance="jackknife")
         A, known, m0 = impedance_design(mech, kind, gravity)
         impedances.append(imp)
-        designs.append((A, known, cocontraction_design(mech)) if cocontraction == "shared" else (A, known))
+        designs.append((A, known, cocontraction_design(mech)) if cocontraction == "common" else (A, known))
         preloads.append(m0)
     obs = [(np.r_[imp.stiffness[_TRIU], imp.damping[_TRIU]], imp.covariance) for imp in impedances]
     estimate = parts = None
     if inertia is None:
         x, se, ident, chi2, _, dof = stack(designs, obs, kind,
-                                           COCONTRACTION_LABELS if cocontraction == "shared" else ())
+                                           COCONTRACTION_LABELS if cocontraction == "common" else ())
     else:
         x, se, ident, chi2, estimate, se_fit, preloads = stack_inertia(
             mechanisms, kind, gravity, obs, [imp.response for imp in impedances], inertia)
@@ -470,7 +470,7 @@ def identify_records(mechanisms, motions, kind: str, gravity: np.ndarray, trim: 
     threshold = inconsistency_threshold(dof)
     params = tuple(p for p in parameter_layout(kind)[0] if p.name in ("k", "r"))
     cc = None
-    if cocontraction == "shared":
+    if cocontraction == "common":
         from ..model.dynamics import self_equilibrated
 
         m_cc, se_cc = x[len(params):], se[len(params):]
@@ -590,7 +590,7 @@ def stack_inertia(mechanisms, kind: str, gravity: np.ndarray, impedances, respon
 
 
 def predicted_stderr(mechanisms, impedance_covariances, kind: str, gravity: np.ndarray) -> np.ndarray:
-    """Standard errors of the shared law predicted from each record's impedance covariance.
+    """Standard errors of the common law predicted from each record's impedance covariance.
 
     Parameters
     ----------
